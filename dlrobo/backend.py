@@ -13,7 +13,7 @@ from types import MappingProxyType
 from typing import TYPE_CHECKING, Any, ClassVar, Self
 
 from dlrobo.errors import BadInputError, NotBuiltError, NotConnectedError
-from dlrobo.types import RGBDFrame
+from dlrobo.types import EndEffectorState, RGBDFrame
 
 if TYPE_CHECKING:  # scipy loads only where spiking networks are used
     from dlrobo.spiking import SpikingNetwork, SpikingRun
@@ -23,7 +23,7 @@ CAPABILITIES: Mapping[str, str] = MappingProxyType(
     {
         "rgbd_camera": "registered colour + depth frames (capture_rgbd)",
         "parallel_gripper": "executes a GraspCommand with a parallel-jaw gripper",
-        "force_control": "takes EndEffectorWrench commands and reports EndEffectorState",
+        "force_control": "act(EndEffectorWrench) for one control period; end_effector_state(); reset(**scene)",
         "mavlink_vehicle": "a vehicle reached over MAVLink (position targets, camera frames)",
         "spiking_compute": "runs spiking networks (integrate-and-fire neurons)",
     }
@@ -81,6 +81,16 @@ class Backend:
         self._send(sent)
         return sent
 
+    def reset(self, **scene: Any) -> None:
+        """Set the robot's world up anew from a task-specific scene description (e.g. the item to cut)."""
+        self._require("reset")
+        self._reset(**scene)
+
+    def end_effector_state(self) -> EndEffectorState:
+        """Pose, velocity and force at the end effector (needs `force_control`)."""
+        self._require("end_effector_state", "force_control")
+        return self._end_effector_state()
+
     def capture_rgbd(self) -> RGBDFrame:
         """One registered colour + depth frame (needs the `rgbd_camera` capability)."""
         self._require("capture_rgbd", "rgbd_camera")
@@ -111,6 +121,12 @@ class Backend:
 
     def _send(self, command: Any) -> None:
         raise NotBuiltError(f"backend {self.name or type(self).__name__}: {type(command).__name__} is not built yet")
+
+    def _reset(self, **scene: Any) -> None:
+        raise NotBuiltError(f"backend {self.name or type(self).__name__}: reset is not built")
+
+    def _end_effector_state(self) -> EndEffectorState:
+        raise NotBuiltError(f"backend {self.name or type(self).__name__}: end_effector_state is not built")
 
     def _capture_rgbd(self) -> RGBDFrame:
         raise NotBuiltError(f"backend {self.name or type(self).__name__}: capture_rgbd is not built yet")

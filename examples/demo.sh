@@ -19,6 +19,9 @@ $DLROBO grasp detect --rgb plugins/grasp/models/sample_rgb.png --depth plugins/g
 echo "== avoid: obstacle map of a shipped frame, belief propagation as spiking neurons on the chip emulator"
 $DLROBO avoid detect plugins/avoid/models/sample_frame.png --compute neurochip --png "$OUT/avoid_detect.png" --json "$OUT/avoid_detect.json"
 
+echo "== cut: the shipped DeepMPC model predicts 0.5 s of a held-out simulated PR2 cut from its past and future forces"
+$DLROBO cut predict --png "$OUT/cut_predict.png" --json "$OUT/cut_predict.json"
+
 echo "== composition check: a task refuses a backend that lacks what it needs (exit 2 expected)"
 if $DLROBO avoid fly --robot pr2; then echo "unexpected success" >&2; exit 1; else test $? -eq 2; fi
 

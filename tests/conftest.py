@@ -24,3 +24,13 @@ def avoid_tiny(tmp_path_factory):
     out = tmp_path_factory.mktemp("avoid-tiny")
     dataset.generate(out, preset="tiny", seed=3)
     return out
+
+
+@pytest.fixture(scope="session")
+def cuts_tiny(tmp_path_factory):
+    """Tiny cut data recorded on the simulated PR2 once per test session (32 cuts of up to 4 s)."""
+    from dlrobo_cut.collect import collect
+
+    out = tmp_path_factory.mktemp("cuts-tiny")
+    collect(out, preset="tiny", seed=1)
+    return out

@@ -104,9 +104,7 @@ def test_fitting_backends_come_from_capabilities_not_names():
     [
         ["grasp", "eval"],
         ["grasp", "bench"],
-        ["cut", "eval"],
         ["cut", "run", "--robot", "pr2"],
-        ["cut", "train", "data", "out"],
         ["avoid", "fly"],
     ],
 )

@@ -5,6 +5,7 @@ Only typer and the dlrobo core are imported here; torch loads inside the command
 
 from __future__ import annotations
 
+from enum import StrEnum
 from pathlib import Path
 from types import MappingProxyType
 from typing import Annotated
@@ -16,6 +17,14 @@ from dlrobo.errors import not_built
 from dlrobo.task import Task
 
 ISSUE = 4
+MODELS = Path(__file__).resolve().parent / "models"
+SHIPPED_MODEL = MODELS / "deepmpc.safetensors"
+SAMPLE_CUT = MODELS / "sample_cut.npz"
+
+
+class Preset(StrEnum):
+    thesis = "thesis"
+    tiny = "tiny"
 
 
 class CutTask(Task):
@@ -30,27 +39,65 @@ class CutTask(Task):
             ctx: typer.Context,
             out: Annotated[Path, typer.Argument(help="Output directory for the recorded cuts.")],
             robot: Annotated[str, typer.Option(help="Backend with force control.")] = "pr2",
-            cuts: Annotated[int, typer.Option(help="Number of cuts to record.")] = 1488,
+            cuts: Annotated[int | None, typer.Option(help="Number of cuts (default: the preset's).")] = None,
+            preset: Annotated[Preset, typer.Option(help="thesis: 1488 cuts of up to 10 s; tiny: 32 of 4 s.")] = (
+                Preset.thesis
+            ),
+            seed: Annotated[int, typer.Option(help="Random seed; the same seed gives the same cuts.")] = 0,
             workers: Annotated[int, typer.Option(help="Simulation processes.")] = 1,
+            knife: Annotated[str, typer.Option(help="Knife in the gripper (cutting.toml or --materials).")] = "paring",
+            materials: Annotated[Path | None, typer.Option(help="TOML file of extra materials and knives.")] = None,
         ) -> None:
             """Record cuts at 100 Hz (positions, forces) in the thesis's three settings."""
             open_backend(robot, self.needs["robot"], command="dlrobo cut collect", registry=registry_of(ctx))
-            raise not_built("cut collect", ISSUE)
+            from dlrobo_cut import commands  # noqa: PLC0415
+
+            commands.collect(out, robot, cuts, preset.value, seed, workers, knife, materials)
 
         @app.command("train")
         def train(
             data: Annotated[Path, typer.Argument(help="Directory of recorded cuts.")],
-            out: Annotated[Path, typer.Argument(help="Where the trained model is written.")],
+            out: Annotated[Path, typer.Argument(help="Model path (.safetensors + .json card; .ckpt/ checkpoints).")],
+            iterations: Annotated[int, typer.Option(help="L-BFGS iterations per phase.")] = 200,
+            seed: Annotated[int, typer.Option(help="Seed of the split and the initial weights.")] = 0,
         ) -> None:
-            """Three-phase learning of the DeepMPC dynamics model."""
-            raise not_built("cut train", ISSUE)
+            """Three-phase learning of the DeepMPC dynamics model (resumes from its checkpoints)."""
+            from dlrobo_cut import commands  # noqa: PLC0415
+
+            commands.train(data, out, iterations, seed)
 
         @app.command("eval")
         def evaluate(
-            json_out: Annotated[Path | None, typer.Option("--json", help="Write the table as JSON.")] = None,
+            data: Annotated[Path, typer.Option(help="Directory of recorded cuts.")] = Path("out/cut-data"),
+            work: Annotated[Path, typer.Option(help="Checkpoints of the trained models (resumable).")] = Path(
+                "out/cut-eval"
+            ),
+            results: Annotated[Path, typer.Option(help="Where the tables and figure go.")] = Path("docs/results"),
+            json_out: Annotated[Path | None, typer.Option("--json", help="Also write the table as JSON here.")] = None,
+            iterations: Annotated[int, typer.Option(help="L-BFGS iterations per deep model and phase.")] = 200,
+            seed: Annotated[int, typer.Option(help="Seed of the split and the initial weights.")] = 0,
         ) -> None:
             """Prediction error against horizon for every model (Fig. 3.7, Table 3.1)."""
-            raise not_built("cut eval", ISSUE)
+            from dlrobo_cut import commands  # noqa: PLC0415
+
+            commands.evaluate(data, work, results, json_out, iterations, seed)
+
+        @app.command("predict")
+        def predict(
+            cut: Annotated[Path, typer.Option(help="A recorded cut (.npz).")] = SAMPLE_CUT,
+            model: Annotated[Path, typer.Option(help="A trained DeepMPC model.")] = SHIPPED_MODEL,
+            at: Annotated[float, typer.Option(help="Time (s) in the cut from which to predict 0.5 s ahead.")] = 1.5,
+            png: Annotated[Path | None, typer.Option(help="Plot the prediction against the recording.")] = None,
+            json_out: Annotated[Path | None, typer.Option("--json", help="Write the result as JSON.")] = None,
+        ) -> None:
+            """Predict 0.5 s of a recorded cut from its past and future forces with a trained model."""
+            from dlrobo_cut import commands  # noqa: PLC0415
+
+            r = commands.predict(model, cut, at, png, json_out)
+            typer.echo(
+                f"{r['material']}: error {r['error_mm_at_0.5s']:.2f} mm at 0.5 s (mean {r['mean_error_mm']:.2f} mm "
+                f"over the horizon), {r['predict_ms']:.2f} ms" + (f"; plot {r['png']}" if "png" in r else "")
+            )
 
         @app.command("run")
         def run(

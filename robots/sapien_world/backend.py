@@ -29,7 +29,8 @@ class SapienTabletopBackend(Backend):
         self.scene: Any = None
         self.camera: Any = None
 
-    def _connect(self) -> None:
+    def _tabletop(self) -> None:
+        """The table scene and head camera, built on the first capture (rendering costs seconds)."""
         from dlrobo_sapien.scene import KinectCamera, add_box, look_at, new_scene  # noqa: PLC0415 - heavy
 
         self.scene = new_scene()
@@ -51,4 +52,6 @@ class SapienTabletopBackend(Backend):
         self.scene = None
 
     def _capture_rgbd(self) -> RGBDFrame:
+        if self.camera is None:
+            self._tabletop()
         return self.camera.capture()

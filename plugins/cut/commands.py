@@ -1,0 +1,154 @@
+"""The bodies of the `dlrobo cut` commands (imported only when a command runs)."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+from rich.console import Console
+
+from dlrobo.cli import command_line
+from dlrobo.errors import BadInputError
+from dlrobo.files import atomic_write_bytes, atomic_write_json
+
+console = Console(stderr=True)
+
+
+def collect(out: Path, robot: str, cuts: int | None, preset: str, seed: int, workers: int, knife: str,
+            materials: Path | None) -> dict:  # fmt: skip
+    from rich.progress import Progress  # noqa: PLC0415
+
+    from dlrobo_cut.collect import collect as record  # noqa: PLC0415
+
+    start = time.perf_counter()
+    with Progress(console=console) as bar:
+        task = bar.add_task("record cuts", total=1.0)
+        manifest = record(
+            out, robot, cuts, preset, seed, workers, knife, materials,
+            lambda done, total: bar.update(task, completed=done / total),
+        )  # fmt: skip
+    console.print(
+        f"wrote {manifest['cuts']} cuts ({manifest['seconds']:.0f} s at 100 Hz, {manifest['through']} cut through; "
+        f"settings {manifest['settings']}) to {out} in {time.perf_counter() - start:.0f} s"
+    )
+    return manifest
+
+
+def _prepared(data: Path, seed: int):
+    from dlrobo_cut.data import load_cuts  # noqa: PLC0415
+    from dlrobo_cut.training import prepare  # noqa: PLC0415
+
+    cutset = load_cuts(data)
+    skipped = ", ".join(f"{n} {why}" for why, n in cutset.skipped.items()) or "none"
+    console.print(f"{len(cutset.cuts)} cuts from {data} (skipped: {skipped})")
+    return prepare(cutset.cuts, seed), cutset
+
+
+def train(data: Path, out: Path, iterations: int, seed: int) -> Path:
+    import torch  # noqa: PLC0415
+
+    from dlrobo_cut.evaluate import absolute, errors_mm  # noqa: PLC0415
+    from dlrobo_cut.training import save_model, train_deepmpc  # noqa: PLC0415
+
+    start = time.perf_counter()
+    prepared, cutset = _prepared(data, seed)
+    work = Path(out).with_suffix(".ckpt")
+    model, _, metrics = train_deepmpc(prepared, work, (iterations,) * 3, seed, console.print)
+    with torch.no_grad():
+        err = errors_mm(absolute(model(prepared.val.v, prepared.val.u).numpy(), prepared, prepared.val), prepared.val)
+    card = {
+        "command": command_line(),
+        "data": str(data),
+        "data_fingerprint": prepared.fingerprint,
+        "cuts": len(cutset.cuts),
+        "skipped": cutset.skipped,
+        "split_seed": seed,
+        "phases": metrics,
+        "val_error_mm_at_0.5s": float(err[:, -1].mean()),
+        "train_seconds": round(time.perf_counter() - start, 1),
+    }
+    path = save_model(out, model, prepared.scaling, card)
+    console.print(f"validation error at 0.5 s: {card['val_error_mm_at_0.5s']:.2f} mm; wrote {path} (+ .json card)")
+    return path
+
+
+def evaluate(data: Path, work: Path, results: Path, json_out: Path | None, iterations: int, seed: int) -> dict:
+    from dlrobo_cut.evaluate import run  # noqa: PLC0415
+    from dlrobo_cut.report import write  # noqa: PLC0415
+
+    start = time.perf_counter()
+    prepared, cutset = _prepared(data, seed)
+    table = run(prepared, work, iterations, seed, console.print)
+    table.update({"command": command_line(), "data": str(data), "skipped": cutset.skipped,
+                  "seconds": round(time.perf_counter() - start, 1)})  # fmt: skip
+    paths = write(table, results)
+    if json_out is not None:
+        atomic_write_json(json_out, table)
+    console.print("wrote " + ", ".join(str(p) for p in paths))
+    return table
+
+
+def predict(model_path: Path, cut_path: Path, at_s: float, png: Path | None, json_out: Path | None) -> dict:
+    """Predict 0.5 s ahead of `at_s` in one recorded cut with a saved model; plot against the truth."""
+    import torch  # noqa: PLC0415
+
+    from dlrobo_cut.data import FUTURE_BLOCKS, PAST_BLOCKS, WINDOW_BLOCKS, B, chain, load_cut, to_blocks  # noqa: PLC0415
+    from dlrobo_cut.training import load_model  # noqa: PLC0415
+
+    model, card = load_model(model_path)
+    cut = load_cut(cut_path)
+    start_block = int(round(at_s * 100 / B)) - PAST_BLOCKS
+    n_blocks = len(cut.position) // B
+    if start_block < 0 or start_block + WINDOW_BLOCKS > n_blocks:
+        lo, hi = PAST_BLOCKS * B / 100, (n_blocks - FUTURE_BLOCKS - 1) * B / 100
+        raise BadInputError(f"--at {at_s} s is outside this cut's predictable range {lo:.1f}-{hi:.1f} s")
+    span = slice(start_block * B, (start_block + WINDOW_BLOCKS) * B)
+    rel, forces, anchor = to_blocks(cut.position[None, span], cut.force[None, span])
+    v = torch.from_numpy(np.concatenate([rel, forces], -1)).float()
+    with torch.no_grad():
+        t0 = time.perf_counter()
+        pred = model(v, torch.from_numpy(forces).float()).numpy().astype(np.float64)
+        ms = (time.perf_counter() - t0) * 1000
+    predicted = chain(pred, anchor[:, PAST_BLOCKS])[0]
+    first = (start_block + PAST_BLOCKS + 1) * B
+    truth = cut.position[first : first + FUTURE_BLOCKS * B]
+    err = np.linalg.norm(predicted - truth, axis=-1) * 1000
+    result = {"cut": str(cut_path), "material": cut.material, "at_s": at_s, "error_mm_at_0.5s": float(err[-1]),
+              "mean_error_mm": float(err.mean()), "predict_ms": ms, "model": str(model_path)}  # fmt: skip
+    if png is not None:
+        _plot(cut, predicted, first, png, result)
+        result["png"] = str(png)
+    if json_out is not None:
+        atomic_write_json(json_out, result)
+    return result
+
+
+def _plot(cut, predicted: np.ndarray, first: int, png: Path, result: dict) -> None:
+    import io  # noqa: PLC0415
+
+    import matplotlib  # noqa: PLC0415
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt  # noqa: PLC0415
+
+    t = np.arange(len(cut.position)) / 100
+    tf = np.arange(first, first + len(predicted)) / 100
+    fig, axes = plt.subplots(3, 1, figsize=(7, 6), sharex=True)
+    for ax, k, label in zip(axes[:2], (0, 2), ("X (sawing)", "Z (vertical)"), strict=True):
+        ax.plot(t, cut.position[:, k] * 1000, color="0.4", label="recorded")
+        ax.plot(tf, predicted[:, k] * 1000, color="tab:red", lw=2, label="DeepMPC, 0.5 s ahead")
+        ax.axvline(first / 100, color="0.7", ls=":")
+        ax.set_ylabel(f"{label} mm")
+    axes[0].legend(loc="upper right", fontsize=8)
+    axes[2].plot(t, cut.force[:, 0], label="F_x")
+    axes[2].plot(t, cut.force[:, 2], label="F_z")
+    axes[2].set_ylabel("force N")
+    axes[2].set_xlabel("time s")
+    axes[2].legend(loc="upper right", fontsize=8)
+    fig.suptitle(f"{cut.material}: error at 0.5 s {result['error_mm_at_0.5s']:.2f} mm")
+    fig.tight_layout()
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=90)
+    plt.close(fig)
+    atomic_write_bytes(png, buffer.getvalue())

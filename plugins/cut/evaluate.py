@@ -1,0 +1,150 @@
+"""`dlrobo cut eval`: every model of Fig. 3.7 / Table 3.1 trained on the same 70/10/20 class-balanced split
+and scored on the test windows: mean L2 distance (mm) from predicted to true position at every horizon
+step from 0.01 s to 0.5 s, the mean and 95% interval (2.5th-97.5th percentile) at 0.5 s, and the time
+one window's 0.5 s prediction takes. Deep models are checkpointed in the work directory, so a rerun
+(or a killed run) does not train them again.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from dlrobo_cut.baselines import ARMAX, GaussianProcess, GMMLinear, KNearest, LinearStateSpace, rollout
+from dlrobo_cut.data import FUTURE_BLOCKS, PAST_BLOCKS, B, chain
+from dlrobo_cut.model import DeepMPC, RecurrentDeep, SimpleDeep, lbfgs, weight_decay
+from dlrobo_cut.training import DECAY, Prepared, Tensors, _load_state, _save_state, train_deepmpc, train_rollout
+
+#: Table 3.1 of the thesis: mean, 95% interval low and high at 0.5 s (mm), and our row names.
+THESIS = {
+    "Linear state-space": (11.46, 0.89, 38.58),
+    "GMM-linear": (8.96, 0.58, 31.80),
+    "ARMAX": (8.66, 0.79, 31.36),
+    "Simple deep": (4.90, 0.52, 18.31),
+    "5-NN": (4.25, 0.22, 19.24),
+    "DeepMPC, non-recurrent": (3.80, 0.35, 15.03),
+    "Gaussian process": (3.56, 0.27, 14.85),
+    "Recurrent deep": (3.27, 0.47, 12.14),
+    "DeepMPC, random init": (2.78, 0.33, 10.41),
+    "DeepMPC": (1.78, 0.16, 7.55),
+}
+TIMING_WINDOWS = 20
+
+
+def absolute(pred_scaled: np.ndarray, data: Prepared, part: Tensors) -> np.ndarray:
+    """(W, FUTURE*B, 3) absolute positions (m) of scaled relative block predictions, chained."""
+    return chain(pred_scaled * data.scaling.vector("position"), part.anchor[:, PAST_BLOCKS])
+
+
+def errors_mm(predicted: np.ndarray, part: Tensors) -> np.ndarray:
+    """(W, FUTURE*B) L2 distance in mm between predicted and true future positions."""
+    truth = part.position[:, (PAST_BLOCKS + 1) * B : (PAST_BLOCKS + 1 + FUTURE_BLOCKS) * B]
+    return np.linalg.norm(predicted - truth, axis=-1) * 1000.0
+
+
+def _timed(predict_one: Callable[[int], object], count: int) -> float:
+    times = []
+    for i in range(max(1, count)):
+        start = time.perf_counter()
+        predict_one(i)
+        times.append(time.perf_counter() - start)
+    return float(np.median(times) * 1000.0)
+
+
+def _torch_model(name: str, make, train_fn, work: Path, log) -> torch.nn.Module:
+    model = make()
+    ckpt = work / f"{name}.safetensors"
+    if ckpt.exists():
+        _load_state(ckpt, model)
+        log(f"{name}: resumed from {ckpt}")
+    else:
+        log(f"{name}: training")
+        result = train_fn(model)
+        _save_state(ckpt, model, result)
+    return model.eval()
+
+
+def run(data: Prepared, work: Path, iterations: int = 200, seed: int = 0, log=print) -> dict:
+    work = Path(work)
+    work.mkdir(parents=True, exist_ok=True)
+    test, val = data.test, data.val
+    v_prev, v_cur, u_next, x_next = data.pairs
+    x_pairs = torch.cat([v_cur, u_next], 1).numpy().astype(np.float64)
+    y_pairs = x_next.numpy().astype(np.float64)
+    tv, tu = test.v.numpy().astype(np.float64), test.u.numpy().astype(np.float64)
+    rows: dict[str, dict] = {}
+
+    def score(name: str, predicted: np.ndarray, ms: float) -> None:
+        err = errors_mm(predicted, test)
+        final = err[:, -1]
+        rows[name] = {
+            "name": name,
+            "mean_mm": float(final.mean()),
+            "ci95_low_mm": float(np.percentile(final, 2.5)),
+            "ci95_high_mm": float(np.percentile(final, 97.5)),
+            "predict_ms": ms,
+            "curve_mm": err.mean(0).round(4).tolist(),
+        }
+        log(f"{name}: {rows[name]['mean_mm']:.2f} mm at 0.5 s ({ms:.2f} ms per prediction)")
+
+    def block_model(name: str, model) -> None:
+        pred = rollout(model.predict, tv, tu)
+        ms = _timed(lambda i: rollout(model.predict, tv[i : i + 1], tu[i : i + 1]), min(TIMING_WINDOWS, len(tv)))
+        score(name, absolute(pred, data, test), ms)
+
+    def val_error(model) -> float:
+        pred = rollout(model.predict, val.v.numpy().astype(np.float64), val.u.numpy().astype(np.float64))
+        return float(errors_mm(absolute(pred, data, val), val)[:, -1].mean())
+
+    log("Linear state-space: fitting")
+    block_model("Linear state-space", LinearStateSpace().fit(x_pairs, y_pairs, val_error))
+    log("GMM-linear: fitting")
+    block_model("GMM-linear", GMMLinear(seed=seed).fit(x_pairs[::2], y_pairs[::2]))
+    log("ARMAX: fitting (statsmodels)")
+    armax = ARMAX(seed=seed).fit(data.split[0])
+    start = time.perf_counter()
+    predicted = np.array([armax.predict_window(p, f) for p, f in zip(test.position, test.force, strict=True)])
+    score("ARMAX", predicted, (time.perf_counter() - start) / len(predicted) * 1000.0)
+    log("5-NN: fitting")
+    block_model("5-NN", KNearest(5).fit(x_pairs, y_pairs))
+    log("Gaussian process: fitting")
+    block_model("Gaussian process", GaussianProcess(seed=seed).fit(x_pairs, y_pairs))
+
+    def deep(name: str, model: torch.nn.Module) -> None:
+        with torch.no_grad():
+            pred = model(test.v, test.u).numpy()
+            ms = _timed(lambda i: model(test.v[i : i + 1], test.u[i : i + 1]), min(TIMING_WINDOWS, len(tv)))
+        score(name, absolute(pred, data, test), ms)
+
+    def one_step(model: SimpleDeep) -> dict:
+        fit = lbfgs(
+            list(model.parameters()),
+            lambda: ((model.step(v_cur, u_next) - x_next) ** 2).sum(-1).mean() + DECAY * weight_decay(model),
+            iterations,
+            on_progress=lambda i, loss: log(f"  iteration {i}: objective {loss:.4f}"),
+        )
+        return {"iterations": fit.iterations, "objective": fit.train_loss}
+
+    torch.manual_seed(seed)
+    deep("Simple deep", _torch_model("simple_deep", SimpleDeep, one_step, work, log))
+    trained, nonrecurrent, _ = train_deepmpc(data, work / "deepmpc", (iterations,) * 3, seed, log)
+    deep("DeepMPC, non-recurrent", nonrecurrent.eval())
+    torch.manual_seed(seed + 1)
+    rollout_fit = lambda m: train_rollout(m, data, iterations, log)  # noqa: E731
+    deep("Recurrent deep", _torch_model("recurrent_deep", RecurrentDeep, rollout_fit, work, log))
+    torch.manual_seed(seed + 2)
+    deep("DeepMPC, random init", _torch_model("deepmpc_random_init", DeepMPC, rollout_fit, work, log))
+    deep("DeepMPC", trained.eval())
+    return {
+        "rows": [rows[name] for name in THESIS],
+        "horizon_s": [round((k + 1) / 100, 2) for k in range(FUTURE_BLOCKS * B)],
+        "test_windows": int(len(test.v)),
+        "test_cuts": len(data.split[2]),
+        "train_cuts": len(data.split[0]),
+        "val_cuts": len(data.split[1]),
+        "data_fingerprint": data.fingerprint,
+    }

@@ -1,0 +1,82 @@
+"""Results of `dlrobo cut eval`: docs/results/cut-prediction.{md,json,png}, the thesis's numbers beside ours."""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+from dlrobo.files import atomic_write_bytes, atomic_write_json
+from dlrobo_cut.evaluate import THESIS
+
+
+def markdown(table: dict) -> str:
+    rows = {r["name"]: r for r in table["rows"]}
+    ours, recurrent, random_init = rows["DeepMPC"], rows["Recurrent deep"], rows["DeepMPC, random init"]
+    lines = [
+        "# Cutting-dynamics prediction (thesis Fig. 3.7 and Table 3.1)",
+        "",
+        "Produced by `dlrobo cut eval`. Each model gets 0.7 s of past positions and forces and 0.5 s of future",
+        "forces and predicts the knife's trajectory; L2 distance to the recorded one at 0.5 s, in mm.",
+        f"Ours: {table['train_cuts']}/{table['val_cuts']}/{table['test_cuts']} train/validation/test cuts recorded by",
+        "`dlrobo cut collect` on the simulated PR2 (20 materials, class-balanced split), "
+        f"{table['test_windows']} test windows; thesis: 1488 real PR2 cuts.",
+        "95% interval: 2.5th to 97.5th percentile of the test windows' errors. Time: one window's 0.5 s",
+        "prediction on one CPU core of this 2-core machine (the thesis's MATLAB timings are not comparable).",
+        "",
+        "| model | mean (ours) | 95% low | 95% high | mean (thesis) | 95% low | 95% high | predict ms |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for name, ref in THESIS.items():
+        r = rows[name]
+        lines.append(
+            f"| {name} | {r['mean_mm']:.2f} | {r['ci95_low_mm']:.2f} | {r['ci95_high_mm']:.2f} | "
+            f"{ref[0]:.2f} | {ref[1]:.2f} | {ref[2]:.2f} | {r['predict_ms']:.2f} |"
+        )
+    best = min(table["rows"], key=lambda r: r["mean_mm"])
+    lowest_high = min(table["rows"], key=lambda r: r["ci95_high_mm"])
+    lines += [
+        "",
+        f"- Lowest error at 0.5 s: {best['name']} ({best['mean_mm']:.2f} mm).",
+        f"- DeepMPC vs the standard recurrent network: {100 * (1 - ours['mean_mm'] / recurrent['mean_mm']):.0f}% "
+        "lower (thesis 46%).",
+        f"- DeepMPC vs its randomly initialised self: {100 * (1 - ours['mean_mm'] / random_init['mean_mm']):.0f}% "
+        "lower (thesis 36%).",
+        f"- Lowest upper bound of the 95% interval: {lowest_high['name']} ({lowest_high['ci95_high_mm']:.2f} mm).",
+        "",
+        "![error against horizon](cut-prediction.png)",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def plot(table: dict) -> bytes:
+    import matplotlib  # noqa: PLC0415
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt  # noqa: PLC0415
+
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for row in table["rows"]:
+        style = {"lw": 2.5, "color": "black"} if row["name"] == "DeepMPC" else {"lw": 1.2}
+        ax.plot(table["horizon_s"], row["curve_mm"], label=row["name"], **style)
+    ax.set_xlabel("prediction time into the future (s)")
+    ax.set_ylabel("mean L2 error (mm)")
+    ax.set_title("Prediction error against horizon (cf. thesis Fig. 3.7)")
+    ax.legend(fontsize=7, ncol=2)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=100)
+    plt.close(fig)
+    return buffer.getvalue()
+
+
+def write(table: dict, results: Path) -> list[Path]:
+    results = Path(results)
+    thesis = {name: {"mean_mm": m, "ci95_low_mm": lo, "ci95_high_mm": hi} for name, (m, lo, hi) in THESIS.items()}
+    paths = [
+        atomic_write_json(results / "cut-prediction.json", {**table, "thesis": thesis}),
+        atomic_write_bytes(results / "cut-prediction.md", markdown(table).encode()),
+        atomic_write_bytes(results / "cut-prediction.png", plot(table)),
+    ]
+    return paths

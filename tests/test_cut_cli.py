@@ -1,0 +1,97 @@
+"""`dlrobo cut collect / train / eval / predict` end to end on tiny data."""
+
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from dlrobo.cli import make_app
+from dlrobo_cut.plugin import SAMPLE_CUT, SHIPPED_MODEL
+
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def app():
+    return make_app()
+
+
+def test_collect_records_resumes_and_keeps_what_was_written(app, tmp_path):
+    out = tmp_path / "cuts"
+    result = runner.invoke(app, ["cut", "collect", str(out), "--preset", "tiny", "--cuts", "4", "--seed", "2"])
+    assert result.exit_code == 0, result.output
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["format"] == "dlrobo-cuts" and manifest["version"] == 1 and manifest["cuts"] == 4
+    files = sorted((out / "cuts").glob("cut_*.npz"))
+    assert len(files) == 4
+    with np.load(files[1]) as first:
+        position, force = first["position"], first["force"]
+    assert position.shape[1] == 3 and force.shape == position.shape and np.abs(force).max() <= 30.0
+    files[1].unlink()  # as if killed before this cut was written
+    result = runner.invoke(app, ["cut", "collect", str(out), "--preset", "tiny", "--cuts", "4", "--seed", "2"])
+    assert result.exit_code == 0, result.output
+    with np.load(files[1]) as again:
+        assert np.array_equal(again["position"], position) and np.array_equal(again["force"], force)
+    assert len((out / "records.jsonl").read_text().splitlines()) == 4  # nothing duplicated
+
+
+def test_collect_needs_force_control_and_a_known_knife(app, tmp_path):
+    result = runner.invoke(app, ["cut", "collect", str(tmp_path), "--robot", "baxter"])
+    assert result.exit_code == 2 and "force_control" in result.stderr
+    result = runner.invoke(app, ["cut", "collect", str(tmp_path), "--preset", "tiny", "--knife", "spoon"])
+    assert result.exit_code == 2 and "unknown knife" in result.stderr
+
+
+def test_eval_writes_every_row_of_table_3_1(app, cuts_tiny, tmp_path):
+    results = tmp_path / "results"
+    args = ["cut", "eval", "--data", str(cuts_tiny), "--work", str(tmp_path / "work"), "--results", str(results),
+            "--iterations", "3", "--json", str(tmp_path / "t.json")]  # fmt: skip
+    result = runner.invoke(app, args)
+    assert result.exit_code == 0, result.output
+    table = json.loads((results / "cut-prediction.json").read_text())
+    names = [r["name"] for r in table["rows"]]
+    assert "DeepMPC" in names and "Recurrent deep" in names and len(names) == 10
+    for row in table["rows"]:
+        assert {"name", "mean_mm", "ci95_low_mm", "ci95_high_mm", "predict_ms"} <= set(row)
+        assert 0 <= row["ci95_low_mm"] <= row["mean_mm"] <= row["ci95_high_mm"] or not np.isfinite(row["mean_mm"])
+        assert len(row["curve_mm"]) == 50
+    assert (results / "cut-prediction.png").stat().st_size > 1000
+    assert "| DeepMPC |" in (results / "cut-prediction.md").read_text()
+    assert json.loads((tmp_path / "t.json").read_text())["rows"][0]["name"] == "Linear state-space"
+
+
+def test_eval_on_missing_data_is_one_clear_line(app, tmp_path):
+    result = runner.invoke(app, ["cut", "eval", "--data", str(tmp_path / "none")])
+    assert result.exit_code == 2 and len(result.stderr.strip().splitlines()) == 1 and "not found" in result.stderr
+
+
+def test_train_writes_a_model_that_predict_reads(app, cuts_tiny, tmp_path):
+    model = tmp_path / "m.safetensors"
+    result = runner.invoke(app, ["cut", "train", str(cuts_tiny), str(model), "--iterations", "3"])
+    assert result.exit_code == 0, result.output
+    card = json.loads(model.with_suffix(".json").read_text())
+    assert card["format"] == "dlrobo-deepmpc" and card["sizes"] == {"n_oh": 100, "n_l": 50, "n_lh": 50}
+    cut = max((cuts_tiny / "cuts").glob("*.npz"), key=lambda p: p.stat().st_size)  # the longest cut
+    result = runner.invoke(app, ["cut", "predict", "--model", str(model), "--cut", str(cut), "--at", "0.8",
+                                 "--json", str(tmp_path / "p.json")])  # fmt: skip
+    assert result.exit_code == 0, result.output
+    assert json.loads((tmp_path / "p.json").read_text())["error_mm_at_0.5s"] >= 0
+    result = runner.invoke(app, ["cut", "predict", "--model", str(model), "--cut", str(cut), "--at", "99"])
+    assert result.exit_code == 2 and "outside" in result.stderr
+
+
+def test_shipped_model_predicts_the_shipped_held_out_cut(app, tmp_path):
+    png = tmp_path / "p.png"
+    result = runner.invoke(app, ["cut", "predict", "--png", str(png), "--json", str(tmp_path / "p.json")])
+    assert result.exit_code == 0, result.output
+    assert SHIPPED_MODEL.is_file() and SAMPLE_CUT.is_file() and png.stat().st_size > 1000
+    assert json.loads((tmp_path / "p.json").read_text())["error_mm_at_0.5s"] < 20.0
+
+
+def test_corrupt_model_is_a_clear_error(app, tmp_path):
+    bad = tmp_path / "bad.safetensors"
+    bad.write_bytes(b"junk")
+    bad.with_suffix(".json").write_text("{}")
+    result = runner.invoke(app, ["cut", "predict", "--model", str(bad)])
+    assert result.exit_code == 2 and "corrupt" in result.stderr
