@@ -102,8 +102,6 @@ def test_fitting_backends_come_from_capabilities_not_names():
 @pytest.mark.parametrize(
     "args",
     [
-        ["grasp", "eval"],
-        ["grasp", "bench"],
         ["cut", "run", "--robot", "pr2"],
         ["avoid", "fly"],
     ],

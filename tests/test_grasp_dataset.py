@@ -134,3 +134,38 @@ def test_object_meshes_are_built_with_trimesh_and_rest_on_the_table():
         lo, hi = m.bounds
         assert abs(lo[2]) < 2e-3 and hi[2] > 0.003, spec.name  # resting on z = 0
         assert m.is_volume or len(spec.parts) > 1  # a closed surface (several parts may overlap)
+
+
+def test_bench_times_the_paths_and_checks_the_fast_scores(tmp_path):
+    app = make_app(discover(env={}))
+    out = tmp_path / "bench.json"
+    result = CliRunner().invoke(app, ["grasp", "bench", "--repeats", "1", "--json", str(out)])
+    assert result.exit_code == 0, result.output
+    doc = json.loads(out.read_text())
+    for key in ("two_stage_s", "exhaustive_large_s", "reference_s", "max_abs_score_diff", "rectangles"):
+        assert key in doc
+    assert doc["rectangles"] > 5000 and doc["max_abs_score_diff"] < 1e-4  # the full search of a 640x480 frame
+    assert doc["reference_s"] > doc["two_stage_s"] > 0
+
+
+def test_eval_writes_tables_2_1_to_2_3_with_the_thesis_beside(tiny, tmp_path):
+    app = make_app(discover(env={}))
+    results = tmp_path / "results"
+    args = ["grasp", "eval", "--data", str(tiny), "--results", str(results), "--folds", "3", "--iterations", "2",
+            "--max-images", "1", "--json", str(tmp_path / "all.json")]  # fmt: skip
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    detection = json.loads((results / "grasp-detection.json").read_text())["rows"]
+    names = [r["name"] for r in detection]
+    assert names[0] == "Chance" and "SAE, struct. reg. two-stage" in names and len(names) == 8
+    for row in detection:
+        for key in ("image_point", "image_rect", "object_point", "object_rect"):
+            assert 0.0 <= row[key] <= 1.0 and 0.0 <= row["thesis"][key] <= 1.0
+    recognition = json.loads((results / "grasp-recognition.json").read_text())["rows"]
+    assert {r["name"] for r in recognition} >= {"Chance", "Sparse AE, group reg.", "Sparse AE, L1 reg."}
+    assert all(0.0 <= r["accuracy"] <= 1.0 for r in recognition)
+    modalities = json.loads((results / "grasp-modalities.json").read_text())["rows"]
+    assert [r["name"] for r in modalities][-1] == "RGB + Depth + Surf. Normals"
+    for png in ("grasp-detections.png", "grasp-features.png"):
+        assert (results / png).read_bytes()[:4] == b"\x89PNG"
+    assert "| SAE, struct. reg. two-stage |" in (results / "grasp-detection.md").read_text()

@@ -68,3 +68,36 @@ def test_two_stage_detector_learns_to_grasp_across_a_bar():
     assert rectangle_metric(det.rectangle, truths), (det.rectangle.center, np.rad2deg(det.rectangle.angle))
     wrong_way = [GraspRectangle.from_center(*r.center, np.deg2rad(45), 60, 20) for r in truths]
     assert not rectangle_metric(det.rectangle, wrong_way)
+
+
+def test_fast_path_scores_equal_the_per_rectangle_reference():
+    from dlrobo_grasp.fast import score_fast, score_reference
+    from dlrobo_grasp.features import prepare_frame
+
+    rng = np.random.default_rng(1)
+    rgb, bg, depth = bar_frame(30)
+    rgb = np.clip(rgb.astype(int) + rng.integers(-40, 40, rgb.shape), 0, 255).astype(np.uint8)  # texture
+    depth = depth + rng.normal(0, 0.002, depth.shape).astype(np.float32)
+    depth[100:110, 150:175] = np.nan  # a hole: masks, psi and normals change near it
+    rows = candidates(object_mask(rgb, bg), depth, F, "pr2")
+    x = torch.randn(50, 7 * 24 * 24)
+    values = rng.normal(size=(50, 7, 24, 24)).astype(np.float32)
+    scaler = InputScaler.fit(values, rng.uniform(size=values.shape) > 0.2)
+    net = GraspNetwork(x.shape[1], UNIT_MODALITY, NetworkConfig(hidden=(16, 8), seed=3))
+    with torch.no_grad():  # weights large enough that every input matters
+        net.w1.normal_(0, 0.1)
+        net.w3.normal_(0, 1.0)
+    frame = prepare_frame(rgb, depth, F)
+    pick = rng.choice(len(rows), 400, replace=False)
+    fast = score_fast(net, scaler, frame, rows)
+    reference = score_reference(net, scaler, frame, rows[pick])
+    assert fast.shape == (len(rows),) and fast.std() > 1e-3
+    assert np.abs(fast[pick] - reference).max() < 1e-4
+    from dlrobo_grasp.fast import patches
+    from dlrobo_grasp.features import features_at
+
+    values, masks = patches(frame, rows[pick[:40]])
+    for k, row in enumerate(rows[pick[:40]]):
+        one = features_at(frame, *(float(v) for v in row))
+        assert np.array_equal(masks[k], one.mask)
+        assert np.allclose(values[k], one.values, atol=1e-4)

@@ -60,7 +60,7 @@ def test_missing_depth_is_masked_and_depth_whitened():
     depth[110:130, 150:170] = np.nan
     depth[100:110, 140:180] = 1.05
     f = rectangle_features(rgb, depth, GraspRectangle.from_center(160, 120, 0.0, 40, 40), F)
-    assert f.mask[1].all() and not f.mask[0].all() and (f.mask[0] == f.mask[4]).all()
+    assert f.mask[1].all() and not f.mask[0].all() and not (f.mask[4] & ~f.mask[0]).any()  # normals need depth
     d = f.values[0][f.mask[0]]
     assert abs(d.mean()) < 1e-4 and np.all(np.isfinite(f.values))
 

@@ -88,7 +88,8 @@ def prepare(cuts: list[Cut], seed: int = 0, train_stride: int = 3, test_stride: 
         torch.cat([u[2:] for _, u in vs]),
         torch.cat([v[2:, : 3 * B] for v, _ in vs]),
     )
-    train, val, test = (_tensors(p, scaling, s) for p, s in zip(parts, (train_stride, test_stride, test_stride)))
+    strides = (train_stride, test_stride, test_stride)
+    train, val, test = (_tensors(p, scaling, s) for p, s in zip(parts, strides, strict=True))
     if min(len(t.v) for t in (train, val, test)) == 0:
         raise BadInputError(f"too few prediction windows in some split ({len(cuts)} usable cuts)")
     return Prepared(

@@ -109,3 +109,104 @@ def detect(
         f"{r.opening:.0f} px, p = {det.probability:.2f}; {len(rows)} candidates in {seconds:.1f} s"
     )
     return result
+
+
+SAMPLE = Path(__file__).resolve().parent / "models"
+
+
+def bench(model: Path, json_out: Path | None, repeats: int, reference_repeats: int) -> dict:
+    """Median times on the shipped 640x480 sample frame with the full search space, in one run."""
+    import torch  # noqa: PLC0415
+
+    from dlrobo_grasp.fast import score_fast, score_reference  # noqa: PLC0415
+    from dlrobo_grasp.features import prepare_frame  # noqa: PLC0415
+
+    if repeats < 1 or reference_repeats < 1:
+        raise BadInputError("--repeats and --reference-repeats must be at least 1")
+    pair = DetectorPair.load(model)
+    rgb = read_colour(SAMPLE / "sample_rgb.png", "colour image")
+    depth = _read_depth(SAMPLE / "sample_depth.png")
+    background = read_colour(SAMPLE / "sample_background.png", "background image")
+
+    def search():
+        return candidates(object_mask(rgb, background, depth), depth, FOCAL_PX, "pr2")
+
+    def two_stage():
+        return detect_two_stage(pair.small, pair.large, pair.scaler, rgb, depth, search(), FOCAL_PX)
+
+    def exhaustive():
+        rows = search()
+        return rows, score_fast(pair.large, pair.scaler, prepare_frame(rgb, depth, FOCAL_PX), rows)
+
+    def reference():
+        rows = search()
+        frame = prepare_frame(rgb, depth, FOCAL_PX)
+        first = score_reference(pair.small, pair.scaler, frame, rows)
+        keep = np.argsort(-first, kind="stable")[:100]
+        return first, keep, score_reference(pair.large, pair.scaler, frame, rows[keep])
+
+    def timed(fn, n):
+        times, result = [], None
+        for _ in range(n):
+            start = time.perf_counter()
+            result = fn()
+            times.append(time.perf_counter() - start)
+        return float(np.median(times)), result
+
+    search_s, rows = timed(search, repeats)
+    two_s, detection = timed(two_stage, repeats)
+    exhaustive_s, _ = timed(exhaustive, repeats)
+    reference_s, (ref_first, ref_keep, ref_second) = timed(reference, reference_repeats)
+    frame = prepare_frame(rgb, depth, FOCAL_PX)
+    fast_second = score_fast(pair.large, pair.scaler, frame, rows[ref_keep])
+    diff = max(float(np.abs(detection.first_pass - ref_first).max()), float(np.abs(fast_second - ref_second).max()))
+    result = {
+        "two_stage_s": two_s,
+        "exhaustive_large_s": exhaustive_s,
+        "reference_s": reference_s,
+        "max_abs_score_diff": diff,
+        "rectangles": int(len(rows)),
+        "search_s": search_s,
+        "speedup_vs_exhaustive": exhaustive_s / two_s,
+        "speedup_vs_reference": reference_s / two_s,
+        "threads": torch.get_num_threads(),
+        "frame": "plugins/grasp/models/sample_rgb.png (640x480)",
+        "command": command_line(),
+    }
+    if json_out:
+        atomic_write_json(json_out, result)
+    print(
+        f"{result['rectangles']} rectangles: two-stage {two_s:.3f} s (search {search_s:.3f} s), exhaustive large "
+        f"{exhaustive_s:.3f} s ({result['speedup_vs_exhaustive']:.1f}x), per-rectangle reference {reference_s:.1f} s "
+        f"({result['speedup_vs_reference']:.0f}x); largest score difference {diff:.2e}"
+    )
+    return result
+
+
+def evaluate(data: Path, results: Path, json_out: Path | None, iterations: int, folds: int,
+             max_images: int | None) -> dict:  # fmt: skip
+    from dlrobo_grasp.evaluate import run  # noqa: PLC0415
+    from dlrobo_grasp.report import tables, write  # noqa: PLC0415
+
+    if folds < 2:
+        raise BadInputError("--folds must be at least 2")
+    start = time.perf_counter()
+    result = run(data, iterations, folds, log=console.print, max_images=max_images)
+    meta = {
+        "command": command_line(),
+        "data": str(data),
+        "images": result["images"],
+        "rectangles": result["rectangles"],
+        "folds": folds,
+        "seconds": round(time.perf_counter() - start, 1),
+        "preamble": [
+            f"Produced by `dlrobo grasp eval` on {data} ({result['images']} images, {result['rectangles']} labelled",
+            f"rectangles), {folds}-fold cross-validation; hyper-parameters picked on a validation tenth of each",
+            "training part. Thesis: the extended Cornell set (1035 images, 280 objects). Values are fractions.",
+        ],
+    }
+    paths = write(result, results, meta)
+    if json_out is not None:
+        atomic_write_json(json_out, {**{k: v for k, v in meta.items() if k != "preamble"}, **tables(result)})
+    console.print("wrote " + ", ".join(str(p) for p in paths))
+    return result

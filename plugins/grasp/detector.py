@@ -1,9 +1,10 @@
 """Two-stage cascaded grasp detection (thesis sec. 2.3): the small network scores every candidate, the
 large one re-ranks the top 100, and the best rectangle wins (eq. 2.1).
 
-This is the plain per-rectangle path: features are extracted rectangle by rectangle. Inputs are
-normalised as the original code does (per-feature means dropped, each channel divided by the standard
-deviation of all its features), masked inputs stay zero, then mask-based scaling gives x' = psi * x.
+Inputs are normalised as the original code does (per-feature means dropped, each channel divided by the
+standard deviation of all its features), masked inputs stay zero, then mask-based scaling gives
+x' = psi * x. Both stages score through `dlrobo_grasp.fast` (a frame's candidates together); `featurize`
+and `fast.score_reference` are the per-rectangle definition they are checked against.
 """
 
 from __future__ import annotations
@@ -14,7 +15,8 @@ import numpy as np
 import torch
 
 from dlrobo.errors import BadInputError
-from dlrobo_grasp.features import MODALITY_OF_CHANNEL, PATCH, rectangle_features
+from dlrobo_grasp.fast import score_two_stage
+from dlrobo_grasp.features import MODALITY_OF_CHANNEL, PATCH, features_at, prepare_frame
 from dlrobo_grasp.network import GraspNetwork
 from dlrobo_grasp.rectangles import GraspRectangle
 
@@ -44,7 +46,8 @@ class InputScaler:
 
 def featurize(rgb: np.ndarray, depth_m: np.ndarray, rows: np.ndarray, focal_px: float):
     """(values, masks, psi), each (K, 7, 24, 24), of candidate rows (cx, cy, angle, opening, jaw)."""
-    feats = [rectangle_features(rgb, depth_m, GraspRectangle.from_center(*r), focal_px) for r in rows]
+    frame = prepare_frame(rgb, depth_m, focal_px)
+    feats = [features_at(frame, *(float(v) for v in r)) for r in rows]
     return (
         np.stack([f.values for f in feats]),
         np.stack([f.mask for f in feats]),
@@ -78,9 +81,6 @@ def detect_two_stage(
 ) -> Detection:
     if len(rows) == 0:
         raise BadInputError("no candidate rectangles to score")
-    values, masks, psi = featurize(rgb, depth_m, rows, focal_px)
-    first = score(small, scaler, values, masks, psi)
-    keep = np.argsort(-first)[:top]
-    second = score(large, scaler, values[keep], masks[keep], psi[keep])
+    first, keep, second = score_two_stage(small, large, scaler, prepare_frame(rgb, depth_m, focal_px), rows, top)
     best = int(keep[int(np.argmax(second))])
     return Detection(GraspRectangle.from_center(*rows[best]), float(second.max()), first, keep)

@@ -1,14 +1,20 @@
 """Rectangle features of thesis sec. 2.4: gripper-aligned 24x24 patches with 7 channels and masks.
 
-For a grasp rectangle the RGB-D sub-image is rotated so that the opening axis runs along the patch's x
-(the gripper plates become its left and right edges), rescaled to fit 24x24 with its aspect ratio kept,
-and centred; the padding is masked out (sec. 2.4.2). Channels: Y/255, U/128, V/128 (YUV colour), depth
-(outliers beyond 4 sigma removed twice, holes filled from the nearest valid pixel, then whitened per
-patch with a minimum deviation of 10 mm, sec. 2.4.1) and the x, y, z surface normal components computed
-from the aligned depth. Missing depth is masked in the depth and normal channels.
+A rectangle (centre c, opening axis at angle theta, opening o, jaw j) is seen through a sampling lattice
+that is rotated with its opening axis and rescaled so that the longer side spans 24 lattice pixels:
+lattice point (a, b) is the image point (a + 1/2) s e + (b + 1/2) s n, with s = max(o, j) / 24 pixels
+per lattice pixel, e = (cos theta, sin theta), n = (-sin theta, cos theta). The patch is the 24x24
+window of the lattice whose centre is nearest c (within s / 2), so every rectangle of one (theta, s)
+shares one lattice: this is what lets `dlrobo_grasp.fast` compute a frame's candidates together with
+the very same numbers as this per-rectangle definition. The aspect ratio is kept: the shorter side
+spans round(24 * min / max) lattice pixels, centred, and the rest is masked (sec. 2.4.2).
 
-Mask-based scaling (eqs. 2.4-2.5): each modality's inputs are multiplied by Psi_r = 1 / (visible
-fraction of r), capped at 1 / 0.6 as in the original code.
+Channels: Y/255, U/128, V/128 (YUV colour, bilinear), depth (mm, bilinear; masked where missing),
+whitened per patch over its visible pixels with a minimum deviation of 10 mm (sec. 2.4.1), and the x,
+y, z surface normals computed on the aligned lattice by central differences (masked where a neighbour
+is missing). Depth outliers (flying pixels more than 40 mm from their 5x5 median) are removed once per
+frame. Mask-based scaling (eqs. 2.4-2.5): each modality's inputs are multiplied by
+Psi_r = 1 / (visible fraction of r), capped at 1 / 0.6 as in the original code.
 """
 
 from __future__ import annotations
@@ -27,6 +33,7 @@ MODALITY_OF_CHANNEL = np.array([0, 1, 1, 1, 2, 2, 2])  # depth, colour, normals
 MODALITIES = ("depth", "colour", "normals")
 MIN_DEPTH_STD_MM = 10.0
 MIN_VISIBLE_FRACTION = 0.6
+FLYING_PIXEL_MM = 40.0
 
 
 @dataclass(frozen=True)
@@ -48,73 +55,111 @@ class RectangleFeatures:
         return self.values * self.scaling()
 
 
-def _aligned(image: np.ndarray, rect: GraspRectangle, size: tuple[int, int], interpolation: int) -> np.ndarray:
-    """The rectangle's content rotated so its opening axis runs along x, resampled to `size` (w, h)."""
-    w, h = size
-    angle = rect.angle
-    axis = np.array([np.cos(angle), np.sin(angle)])
-    normal = np.array([-axis[1], axis[0]])
-    sx, sy = rect.opening / w, rect.jaw / h  # source pixels per patch pixel
-    centre = rect.center
-    # patch (u, v) -> source: centre + (u - w/2 + 1/2) * sx * axis + (v - h/2 + 1/2) * sy * normal
-    m = np.stack([axis * sx, normal * sy, centre - (w / 2 - 0.5) * sx * axis - (h / 2 - 0.5) * sy * normal], axis=1)
-    return cv2.warpAffine(
-        image, m, (w, h), flags=interpolation | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_CONSTANT, borderValue=np.nan
+@dataclass(frozen=True)
+class Frame:
+    """A frame made ready for sampling: YUV/(255, 128, 128) and depth in mm (NaN = none), float32."""
+
+    yuv: np.ndarray  # (H, W, 3)
+    depth_mm: np.ndarray  # (H, W)
+    focal_px: float
+
+
+def prepare_frame(rgb: np.ndarray, depth_m: np.ndarray, focal_px: float) -> Frame:
+    yuv = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2YUV).astype(np.float32)
+    yuv *= np.array([1 / 255, 1 / 128, 1 / 128], np.float32)
+    depth = np.asarray(depth_m, np.float32) * 1000.0
+    depth[~(depth > 0)] = np.nan  # also NaN
+    median = cv2.medianBlur(np.nan_to_num(depth, nan=0.0), 5)
+    depth[np.abs(depth - median) > FLYING_PIXEL_MM] = np.nan
+    return Frame(yuv, depth, float(focal_px))
+
+
+def lattice_step(opening: float, jaw: float) -> float:
+    return max(opening, jaw) / PATCH
+
+
+def lattice_centre(cx, cy, angle, step) -> tuple[np.ndarray, np.ndarray]:
+    """Integer lattice indices (a_c, b_c) of the window centre nearest each rectangle centre."""
+    ca, sa = np.cos(angle), np.sin(angle)
+    a = np.rint((cx * ca + cy * sa) / step).astype(np.int64)
+    b = np.rint((-cx * sa + cy * ca) / step).astype(np.int64)
+    return a, b
+
+
+def sample_lattice(frame: Frame, angle: float, step: float, a0: int, b0: int, width: int, height: int):
+    """Lattice points a0..a0+width-1, b0..b0+height-1 of (angle, step): (yuv (h, w, 3), depth (h, w))."""
+    a = np.arange(a0, a0 + width, dtype=np.float64) + 0.5
+    b = np.arange(b0, b0 + height, dtype=np.float64) + 0.5
+    ca, sa = np.cos(angle), np.sin(angle)
+    # image point (geometric, pixel i spans [i, i+1]) -> remap coordinate (pixel centres at integers)
+    map_x = (a[None, :] * ca - b[:, None] * sa) * step - 0.5
+    map_y = (a[None, :] * sa + b[:, None] * ca) * step - 0.5
+    map_x, map_y = map_x.astype(np.float32), map_y.astype(np.float32)
+    nan = (float("nan"),) * 4
+    yuv = cv2.remap(frame.yuv, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=nan)
+    depth = cv2.remap(frame.depth_mm, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=nan)
+    return yuv, depth
+
+
+def lattice_normals(depth: np.ndarray, step: float, focal_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """(3, h-2, w-2) unit normals by central differences on a lattice depth image (h, w) in mm, and their
+    mask; x along the opening axis, z towards the camera; mm per lattice pixel = step * depth / focal."""
+    centre = depth[1:-1, 1:-1]
+    dzdu = (depth[1:-1, 2:] - depth[1:-1, :-2]) * 0.5
+    dzdv = (depth[2:, 1:-1] - depth[:-2, 1:-1]) * 0.5
+    mm_per_px = np.float32(step / focal_px) * centre
+    n = np.stack([-dzdu / mm_per_px, -dzdv / mm_per_px, np.ones_like(centre)])
+    n = n / np.sqrt((n * n).sum(axis=0, keepdims=True))
+    ok = np.isfinite(n).all(axis=0)
+    return np.where(ok, n, 0.0).astype(np.float32), ok
+
+
+def bands(openings: np.ndarray, jaws: np.ndarray) -> np.ndarray:
+    """(K, 4) int rows (x0, w, y0, h): each rectangle's columns and rows inside its 24x24 patch (the aspect
+    ratio kept, centred)."""
+    o, j = np.asarray(openings, np.float64), np.asarray(jaws, np.float64)
+    longest = np.maximum(o, j)
+    w = np.maximum(1, np.rint(PATCH * o / longest)).astype(np.int64)
+    h = np.maximum(1, np.rint(PATCH * j / longest)).astype(np.int64)
+    return np.stack([(PATCH - w) // 2, w, (PATCH - h) // 2, h], axis=1)
+
+
+def features_at(frame: Frame, cx: float, cy: float, angle: float, opening: float, jaw: float) -> RectangleFeatures:
+    """The 7-channel masked 24x24 features of one rectangle (the per-rectangle reference definition)."""
+    if opening < 1 or jaw < 1:
+        raise BadInputError("a grasp rectangle must be at least one pixel in each direction")
+    step = lattice_step(opening, jaw)
+    a_c, b_c = lattice_centre(np.array([cx]), np.array([cy]), angle, step)
+    half = PATCH // 2
+    yuv, depth = sample_lattice(
+        frame, angle, step, int(a_c[0]) - half - 1, int(b_c[0]) - half - 1, PATCH + 2, PATCH + 2
     )
-
-
-def _clean_depth(depth_mm: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Remove outliers beyond 4 sigma (twice) and fill holes from the nearest valid pixel."""
-    valid = valid.copy()
-    for _ in range(2):
-        if valid.sum() < 2:
-            break
-        d = depth_mm[valid]
-        valid &= np.abs(depth_mm - d.mean()) <= 4 * max(float(d.std()), 1e-6)
-    if not valid.any():
-        return np.zeros_like(depth_mm), valid
-    rows, cols = np.nonzero(valid)
-    holes = (~valid).astype(np.uint8)
-    labels = cv2.distanceTransformWithLabels(holes, cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL)[1]
-    lookup = np.zeros(labels.max() + 1, np.float32)
-    lookup[labels[rows, cols]] = depth_mm[rows, cols]
-    return lookup[labels], valid
-
-
-def _normals(depth_mm: np.ndarray, mm_per_px: np.ndarray) -> np.ndarray:
-    """(3, h, w) unit surface normals from a depth patch; x along the opening axis, z towards the camera."""
-    dzdv, dzdu = np.gradient(depth_mm)
-    n = np.stack([-dzdu / mm_per_px[1], -dzdv / mm_per_px[0], np.ones_like(depth_mm)])
-    return n / np.linalg.norm(n, axis=0, keepdims=True)
+    normals, normal_ok = lattice_normals(depth, step, frame.focal_px)
+    yuv, depth = yuv[1:-1, 1:-1], depth[1:-1, 1:-1]
+    x0, w, y0, h = (int(v) for v in bands([opening], [jaw])[0])
+    in_band = np.zeros((PATCH, PATCH), bool)
+    in_band[y0 : y0 + h, x0 : x0 + w] = True
+    inside = np.isfinite(yuv).all(axis=2) & in_band
+    valid = np.isfinite(depth) & inside
+    values = np.zeros((7, PATCH, PATCH), np.float32)
+    mask = np.zeros((7, PATCH, PATCH), bool)
+    values[1:4] = np.where(inside, np.nan_to_num(yuv).transpose(2, 0, 1), 0.0)
+    mask[1:4] = inside
+    if valid.any():
+        d = depth[valid].astype(np.float64)
+        mean, std = d.mean(), max(float(d.std()), MIN_DEPTH_STD_MM)
+        values[0] = np.where(valid, (np.nan_to_num(depth) - mean) / std, 0.0)
+        mask[0] = valid
+        normal_mask = normal_ok & valid
+        values[4:7] = np.where(normal_mask, normals, 0.0)
+        mask[4:7] = normal_mask
+    return RectangleFeatures(values, mask)
 
 
 def rectangle_features(
-    rgb: np.ndarray, depth_m: np.ndarray, rect: GraspRectangle, focal_px: float
+    rgb: np.ndarray, depth_m: np.ndarray, rect: GraspRectangle, focal_px: float, frame: Frame | None = None
 ) -> RectangleFeatures:
-    """The 7-channel masked 24x24 features of one rectangle in an RGB-D frame (depth in metres, NaN = none)."""
-    if rect.opening < 1 or rect.jaw < 1:
-        raise BadInputError("a grasp rectangle must be at least one pixel in each direction")
-    scale = PATCH / max(rect.opening, rect.jaw)
-    w, h = max(1, round(rect.opening * scale)), max(1, round(rect.jaw * scale))
-    x0, y0 = (PATCH - w) // 2, (PATCH - h) // 2
-    colour = _aligned(rgb.astype(np.float32), rect, (w, h), cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR)
-    depth = _aligned(depth_m.astype(np.float32), rect, (w, h), cv2.INTER_NEAREST) * 1000.0
-    inside = np.all(np.isfinite(colour), axis=2)
-    valid = np.isfinite(depth) & (depth > 0) & inside
-    depth, valid = _clean_depth(np.nan_to_num(depth), valid)
-    values = np.zeros((7, PATCH, PATCH), np.float32)
-    mask = np.zeros((7, PATCH, PATCH), bool)
-    yuv = cv2.cvtColor(np.clip(np.nan_to_num(colour), 0, 255).astype(np.uint8), cv2.COLOR_RGB2YUV).astype(np.float32)
-    window = (slice(y0, y0 + h), slice(x0, x0 + w))
-    values[1][window], values[2][window], values[3][window] = yuv[..., 0] / 255, yuv[..., 1] / 128, yuv[..., 2] / 128
-    mask[1:4][(slice(None), *window)] = inside
-    if valid.any():
-        mean, std = float(depth[valid].mean()), max(float(depth[valid].std()), MIN_DEPTH_STD_MM)
-        values[0][window] = np.where(valid, (depth - mean) / std, 0.0)
-        mm_per_px = np.array([rect.jaw / h, rect.opening / w]) * mean / focal_px  # (v, u) mm per patch pixel
-        normals = _normals(depth, mm_per_px)
-        for c in range(3):
-            values[4 + c][window] = np.where(valid, normals[c], 0.0)
-        mask[0][window] = valid
-        mask[4:7][(slice(None), *window)] = valid
-    return RectangleFeatures(values, mask)
+    """The features of one rectangle in an RGB-D frame (depth in metres, NaN = none)."""
+    frame = frame if frame is not None else prepare_frame(rgb, depth_m, focal_px)
+    cx, cy = rect.center
+    return features_at(frame, float(cx), float(cy), rect.angle, rect.opening, rect.jaw)

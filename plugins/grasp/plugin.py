@@ -106,18 +106,33 @@ class GraspTask(Task):
 
         @app.command("eval")
         def evaluate(
-            data: Annotated[Path | None, typer.Option(help="Cornell-format directory (default: synthetic).")] = None,
-            json_out: Annotated[Path | None, typer.Option("--json", help="Write the tables as JSON.")] = None,
+            data: Annotated[Path, typer.Option(help="Cornell-format directory (synthetic or real).")] = Path(
+                "out/grasp-small"
+            ),
+            results: Annotated[Path, typer.Option(help="Where the tables and figures go.")] = Path("docs/results"),
+            json_out: Annotated[Path | None, typer.Option("--json", help="Also write all tables as JSON here.")] = None,
+            iterations: Annotated[int, typer.Option(help="L-BFGS pre-training iterations per network.")] = 100,
+            folds: Annotated[int, typer.Option(help="Cross-validation folds.")] = 5,
+            max_images: Annotated[
+                int | None, typer.Option(help="Detect on at most this many test images a fold.")
+            ] = None,
         ) -> None:
-            """Reproduce Tables 2.1-2.3 (recognition, modalities, detection)."""
-            raise not_built("grasp eval", ISSUE)
+            """Reproduce Tables 2.1-2.3 (recognition, modalities, detection) by cross-validation."""
+            from dlrobo_grasp.commands import evaluate as run_eval  # noqa: PLC0415
+
+            run_eval(data, results, json_out, iterations, folds, max_images)
 
         @app.command("bench")
         def bench(
             json_out: Annotated[Path | None, typer.Option("--json", help="Write the timings as JSON.")] = None,
+            repeats: Annotated[int, typer.Option(help="Runs of each fast path (the median is reported).")] = 5,
+            reference_repeats: Annotated[int, typer.Option(help="Runs of the per-rectangle reference.")] = 1,
+            model: Annotated[Path | None, typer.Option(help="Detector pair (default: the one shipped).")] = None,
         ) -> None:
-            """Time two-stage, exhaustive and reference detection on one frame."""
-            raise not_built("grasp bench", ISSUE)
+            """Time two-stage, exhaustive large-network and per-rectangle reference detection on one frame."""
+            from dlrobo_grasp.commands import bench as run_bench  # noqa: PLC0415
+
+            run_bench(model or SHIPPED_DETECTOR, json_out, repeats, reference_repeats)
 
         @app.command("run")
         def run(

@@ -1,0 +1,311 @@
+"""`dlrobo grasp eval`: Tables 2.1-2.3 by 5-fold cross-validation on a Cornell-format directory.
+
+For every fold the other four folds train; a tenth of their images is held out as the validation set
+that picks the hyper-parameters (the number of fine-tuning iterations of each network, the SVM's C).
+Recognition (Tables 2.1, 2.2) is the large network's accuracy on the test fold's labelled rectangles;
+detection (Table 2.3) takes the top-ranked candidate of the full search on each test image and scores it
+with the point metric (centre within POINT_PX of a positive rectangle's centre) and the rectangle metric
+(IoU > 0.25 and angle within 30 deg of a positive rectangle). Image-wise and object-wise folds are both
+run for detection; recognition uses the image-wise folds.
+
+The hand-designed baseline standing in for Jiang et al. scores a rectangle by a linear SVM over 77
+features of its aligned patch: for each third along the opening axis (the two plate regions and the
+centre) the masked mean and deviation of the 7 channels and 5-bin histograms of whitened depth and of
+Y; the centre-minus-plates depth difference; the jaw band's share of the patch; and the visible
+fraction of each modality.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from dlrobo_grasp import cornell
+from dlrobo_grasp.detector import UNIT_MODALITY, InputScaler
+from dlrobo_grasp.fast import patches, score_fast
+from dlrobo_grasp.features import MODALITY_OF_CHANNEL, PATCH, RectangleFeatures, prepare_frame
+from dlrobo_grasp.network import GraspNetwork, NetworkConfig, finetune, pretrain
+from dlrobo_grasp.rectangles import GraspRectangle, point_metric, rectangle_metric
+from dlrobo_grasp.search import candidates, object_mask
+from dlrobo_grasp.training import FOCAL_PX, LARGE, SMALL, Cases, load_cases, read_image
+
+POINT_PX = 20.0
+TOP = 100
+CHUNK = 4000
+FINETUNE_SEGMENTS = (0.5, 0.5, 1.0)  # x iterations: validation picks the best after 1/2, 1 or 2 x iterations
+THESIS_RECOGNITION = {
+    "Chance": 0.50,
+    "Jiang et al. (hand-designed features + SVM)": 0.847,
+    "Sparse AE, separate layer-1 feat.": 0.928,
+    "Sparse AE, L1 reg.": 0.937,
+    "Sparse AE, group reg.": 0.937,
+}
+THESIS_MODALITIES = {
+    "Chance": 0.50,
+    "RGB": 0.903,
+    "Depth": 0.924,
+    "Surf. Normals": 0.903,
+    "Depth + Surf. Normals": 0.928,
+    "RGB + Depth + Surf. Normals": 0.937,
+}
+THESIS_DETECTION = {  # image point, image rect, object point, object rect
+    "Chance": (0.359, 0.067, 0.359, 0.067),
+    "Jiang et al. (hand-designed features + SVM)": (0.753, 0.605, 0.749, 0.583),
+    "SAE, no mask-based scaling": (0.621, 0.399, 0.562, 0.354),
+    "SAE, separate layer-1 feat.": (0.703, 0.433, 0.707, 0.400),
+    "SAE, L1 reg.": (0.872, 0.729, 0.887, 0.714),
+    "SAE, struct. reg., 1st pass only": (0.864, 0.706, 0.852, 0.649),
+    "SAE, struct. reg., 2nd pass only": (0.875, 0.738, 0.876, 0.732),
+    "SAE, struct. reg. two-stage": (0.884, 0.739, 0.881, 0.756),
+}
+MODALITY_CHANNELS = {
+    "RGB": (1,),
+    "Depth": (0,),
+    "Surf. Normals": (2,),
+    "Depth + Surf. Normals": (0, 2),
+}
+
+
+# -- the hand-designed baseline -------------------------------------------------------------------------
+def hand_features(values: np.ndarray, masks: np.ndarray) -> np.ndarray:
+    """(K, 77) features of (K, 7, 24, 24) patches (module docstring)."""
+    out = []
+    thirds = [slice(0, 8), slice(8, 16), slice(16, 24)]
+    depth_means = []
+    for cols in thirds:
+        v, m = values[..., cols], masks[..., cols]
+        n = np.maximum(m.sum((2, 3)), 1)
+        mean = (v * m).sum((2, 3)) / n
+        std = np.sqrt(np.maximum(((v - mean[..., None, None]) ** 2 * m).sum((2, 3)) / n, 0))
+        out += [mean, std]
+        depth_means.append(mean[:, 0])
+        for channel, edges in ((0, np.linspace(-2, 2, 6)), (1, np.linspace(0, 1, 6))):
+            x, mm = v[:, channel].reshape(len(v), -1), m[:, channel].reshape(len(v), -1)
+            idx = np.clip(np.digitize(x, edges[1:-1]), 0, 4)
+            hist = np.stack([((idx == b) & mm).sum(1) for b in range(5)], 1) / np.maximum(mm.sum(1, keepdims=True), 1)
+            out.append(hist)
+    out.append((depth_means[1] - 0.5 * (depth_means[0] + depth_means[2]))[:, None])
+    out.append(masks[:, 1].any(axis=2).mean(1, keepdims=True))  # the jaw band's share of the rows
+    for r in range(3):
+        out.append(masks[:, r == MODALITY_OF_CHANNEL].mean((1, 2, 3))[:, None])
+    return np.concatenate(out, axis=1).astype(np.float64)
+
+
+@dataclass
+class HandSVM:
+    def fit(self, train: Cases, val: Cases) -> HandSVM:
+        from sklearn.pipeline import make_pipeline  # noqa: PLC0415
+        from sklearn.preprocessing import StandardScaler  # noqa: PLC0415
+        from sklearn.svm import LinearSVC  # noqa: PLC0415
+
+        x, xv = hand_features(train.values, train.masks), hand_features(val.values, val.masks)
+        best = None
+        for c in (0.01, 0.1, 1.0):
+            model = make_pipeline(StandardScaler(), LinearSVC(C=c, max_iter=5000)).fit(x, train.labels)
+            acc = float((model.predict(xv) == val.labels).mean())
+            if best is None or acc > best[0]:
+                best = (acc, model)
+        self.model = best[1]
+        return self
+
+    def score(self, values: np.ndarray, masks: np.ndarray) -> np.ndarray:
+        return self.model.decision_function(hand_features(values, masks))
+
+
+# -- the deep variants --------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Variant:
+    regulariser: str = "group_l0_max"
+    mask_scaling: bool = True
+    modalities: tuple[int, ...] = (0, 1, 2)
+
+
+def _restrict(cases: Cases, variant: Variant) -> Cases:
+    if variant.modalities == (0, 1, 2):
+        return cases
+    keep = np.isin(MODALITY_OF_CHANNEL, variant.modalities)
+    masks = cases.masks & keep[None, :, None, None]
+    values = np.where(masks, cases.values, 0.0).astype(np.float32)
+    psi = np.stack([RectangleFeatures(v, m).scaling() for v, m in zip(values, masks, strict=True)])
+    return replace(cases, values=values, masks=masks, psi=psi)
+
+
+@dataclass
+class Scorer:
+    """A trained network with its scaler; scores (K, 7, 24, 24) patches."""
+
+    net: GraspNetwork
+    scaler: InputScaler
+    variant: Variant
+
+    def inputs(self, values: np.ndarray, masks: np.ndarray, psi: np.ndarray | None = None) -> torch.Tensor:
+        x = self.scaler(values, masks)
+        if self.variant.mask_scaling:
+            if psi is None:
+                psi = np.stack([RectangleFeatures(v, m).scaling() for v, m in zip(values, masks, strict=True)])
+            x = x * psi.reshape(len(psi), -1)
+        return torch.from_numpy(x)
+
+    def score(self, values: np.ndarray, masks: np.ndarray, psi: np.ndarray | None = None) -> np.ndarray:
+        with torch.no_grad():
+            return self.net(self.inputs(values, masks, psi)).numpy()
+
+
+def fit_network(train: Cases, val: Cases, hidden, variant: Variant, iterations: int, seed: int) -> Scorer:
+    train, val = _restrict(train, variant), _restrict(val, variant)
+    scaler = InputScaler.fit(train.values, train.masks)
+    cfg = NetworkConfig(hidden=hidden, regulariser=variant.regulariser, pretrain_iterations=iterations, seed=seed)
+    net = GraspNetwork(7 * PATCH * PATCH, UNIT_MODALITY, cfg)
+    scorer = Scorer(net, scaler, variant)
+    x = torch.from_numpy(scaler(train.values, train.masks))
+    psi = torch.from_numpy(train.psi.reshape(len(train.psi), -1)) if variant.mask_scaling else torch.ones_like(x)
+    y = torch.from_numpy(train.labels).float()
+    pretrain(net, x, psi)
+    best = None
+    for segment in FINETUNE_SEGMENTS:
+        net.config = replace(net.config, finetune_iterations=max(1, int(segment * iterations)))
+        finetune(net, x, psi, y)
+        acc = float(((scorer.score(val.values, val.masks, val.psi) > 0) == val.labels).mean())
+        if best is None or acc > best[0]:
+            best = (acc, copy.deepcopy(net.state_dict()))
+    net.load_state_dict(best[1])
+    return scorer
+
+
+# -- folds ----------------------------------------------------------------------------------------------
+def _subset(cases: Cases, images: set[int]) -> Cases:
+    keep = np.isin(cases.image_of_case, list(images))
+    return Cases(cases.values[keep], cases.masks[keep], cases.psi[keep], cases.labels[keep], cases.image_of_case[keep])
+
+
+def _detect_metrics(rect: GraspRectangle, truths: list[GraspRectangle]) -> tuple[bool, bool]:
+    return point_metric(rect, truths, POINT_PX), rectangle_metric(rect, truths)
+
+
+def run(data: Path, iterations: int = 100, folds: int = 5, seed: int = 0, log: Callable[[str], None] = print,
+        max_images: int | None = None) -> dict:  # fmt: skip
+    index = cornell.scan(data)
+    cases = load_cases(index)
+    log(f"{len(cases.labels)} rectangles from {len(index.images)} images")
+    splits = {
+        "image": cornell.image_wise_folds(index, folds, seed),
+        "object": cornell.object_wise_folds(index, folds, seed),
+    }
+    recognition: dict[str, list[float]] = {}
+    detection: dict[str, dict[str, list[bool]]] = {}
+    examples = []
+    for split, fold_of in splits.items():
+        for fold in range(folds):
+            test_images = [i for i, f in enumerate(fold_of) if f == fold]
+            train_images = [i for i, f in enumerate(fold_of) if f != fold]
+            if not test_images or len(train_images) < 2:
+                continue
+            rng = np.random.default_rng([seed, fold])
+            val_images = set(rng.choice(train_images, max(1, len(train_images) // 10), replace=False).tolist())
+            train = _subset(cases, set(train_images) - val_images)
+            val, test = _subset(cases, val_images), _subset(cases, set(test_images))
+            if len(set(train.labels)) < 2 or len(val.labels) == 0 or len(test.labels) == 0:
+                continue
+            log(f"{split}-wise fold {fold + 1}/{folds}: {len(train.labels)} train, {len(val.labels)} validation, "
+                f"{len(test.labels)} test rectangles")  # fmt: skip
+            svm = HandSVM().fit(train, val)
+            variants = {
+                "SAE, struct. reg.": Variant(),
+                "SAE, L1 reg.": Variant("l1"),
+                "SAE, separate layer-1 feat.": Variant("separate"),
+                "SAE, no mask-based scaling": Variant(mask_scaling=False),
+            }
+            large = {n: fit_network(train, val, LARGE, v, iterations, seed) for n, v in variants.items()}
+            small = fit_network(train, val, SMALL, Variant(), iterations, seed)
+            if split == "image":
+                _recognition(recognition, train, val, test, svm, large, iterations, seed)
+            for k in test_images[:max_images]:
+                image = index.images[k]
+                read = read_image(image)
+                truths = cornell.read_rectangles(image.cpos).rectangles
+                if read is None or not truths:
+                    continue
+                rgb, depth = read
+                bg = None
+                if image.background is not None:
+                    import cv2  # noqa: PLC0415
+
+                    bgr = cv2.imread(str(image.background), cv2.IMREAD_COLOR)
+                    bg = None if bgr is None else np.ascontiguousarray(bgr[..., ::-1])
+                try:
+                    rows = candidates(object_mask(rgb, bg, depth), depth, FOCAL_PX, "pr2")
+                except Exception:  # noqa: BLE001 - no object or no fitting candidate: counts as a miss
+                    rows = None
+                hits = _score_image(rows, rgb, depth, truths, svm, large, small, rng)
+                for name, (p, r) in ((n, v) for n, v in hits.items() if not n.startswith("_")):
+                    detection.setdefault(name, {}).setdefault(f"{split}_point", []).append(p)
+                    detection[name].setdefault(f"{split}_rect", []).append(r)
+                if split == "image" and len(examples) < 6 and rows is not None:
+                    examples.append((image, hits["_best"]))
+    return {"recognition": recognition, "detection": detection, "examples": examples, "images": len(index.images),
+            "rectangles": int(len(cases.labels)), "features_net": large["SAE, struct. reg."].net}  # fmt: skip
+
+
+RECOGNITION_ROWS = {  # Table 2.1 row -> the trained variant it reads (None: the SVM)
+    "Jiang et al. (hand-designed features + SVM)": None,
+    "Sparse AE, separate layer-1 feat.": "SAE, separate layer-1 feat.",
+    "Sparse AE, L1 reg.": "SAE, L1 reg.",
+    "Sparse AE, group reg.": "SAE, struct. reg.",
+}
+
+
+def _recognition(out: dict, train: Cases, val: Cases, test: Cases, svm, large, iterations: int, seed: int) -> None:
+    """Tables 2.1 and 2.2 on one fold: the test rectangles' accuracy of each model."""
+
+    def accuracy(scores: np.ndarray) -> float:
+        return float(((scores > 0) == test.labels).mean())
+
+    for name, key in RECOGNITION_ROWS.items():
+        scores = (
+            svm.score(test.values, test.masks) if key is None else large[key].score(test.values, test.masks, test.psi)
+        )
+        out.setdefault(name, []).append(accuracy(scores))
+    out.setdefault("RGB + Depth + Surf. Normals", []).append(out["Sparse AE, group reg."][-1])
+    for name, modalities in MODALITY_CHANNELS.items():
+        scorer = fit_network(train, val, LARGE, Variant(modalities=modalities), iterations, seed)
+        seen = _restrict(test, scorer.variant)
+        out.setdefault(name, []).append(accuracy(scorer.score(seen.values, seen.masks, seen.psi)))
+
+
+def _score_image(rows, rgb, depth, truths, svm, large, small, rng) -> dict:
+    names = ["Chance", "Jiang et al. (hand-designed features + SVM)", "SAE, no mask-based scaling",
+             "SAE, separate layer-1 feat.", "SAE, L1 reg.", "SAE, struct. reg., 1st pass only",
+             "SAE, struct. reg., 2nd pass only", "SAE, struct. reg. two-stage"]  # fmt: skip
+    if rows is None:
+        return {**{n: (False, False) for n in names}, "_best": None}
+    frame = prepare_frame(rgb, depth, FOCAL_PX)
+    scores = {name: score_fast(s.net, s.scaler, frame, rows, s.variant.mask_scaling) for name, s in large.items()}
+    scores["small"] = score_fast(small.net, small.scaler, frame, rows)
+    svm_scores = []
+    for start in range(0, len(rows), CHUNK):  # whole patches for the hand features, in bounded memory
+        svm_scores.append(svm.score(*patches(frame, rows[start : start + CHUNK])))
+    scores["svm"] = np.concatenate(svm_scores)
+
+    def best(scores: np.ndarray, subset: np.ndarray | None = None) -> GraspRectangle:
+        k = int(np.argmax(scores)) if subset is None else int(subset[int(np.argmax(scores))])
+        return GraspRectangle.from_center(*rows[k])
+
+    out = {}
+    chance = [_detect_metrics(GraspRectangle.from_center(*rows[k]), truths) for k in rng.choice(len(rows), 20)]
+    out["Chance"] = tuple(float(np.mean(c)) for c in zip(*chance, strict=True))
+    out["Jiang et al. (hand-designed features + SVM)"] = _detect_metrics(best(scores["svm"]), truths)
+    for name in ("SAE, no mask-based scaling", "SAE, separate layer-1 feat.", "SAE, L1 reg."):
+        out[name] = _detect_metrics(best(scores[name]), truths)
+    first, second_all = scores["small"], scores["SAE, struct. reg."]
+    top = np.argsort(-first, kind="stable")[:TOP]
+    out["SAE, struct. reg., 1st pass only"] = _detect_metrics(best(first), truths)
+    out["SAE, struct. reg., 2nd pass only"] = _detect_metrics(best(second_all), truths)
+    two_stage = best(second_all[top], top)
+    out["SAE, struct. reg. two-stage"] = _detect_metrics(two_stage, truths)
+    out["_best"] = two_stage
+    return out

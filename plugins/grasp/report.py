@@ -1,0 +1,146 @@
+"""Results of `dlrobo grasp eval`: docs/results/grasp-{recognition,modalities,detection}.{md,json} with
+the thesis's numbers beside ours, detection pictures (Figs 2.11, 2.12) and learned features (Fig. 2.7)."""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import numpy as np
+
+from dlrobo.files import atomic_write_bytes, atomic_write_json
+from dlrobo_grasp.evaluate import POINT_PX, THESIS_DETECTION, THESIS_MODALITIES, THESIS_RECOGNITION
+from dlrobo_grasp.features import CHANNELS, PATCH
+
+METRICS = ("image_point", "image_rect", "object_point", "object_rect")
+
+
+def tables(result: dict) -> dict[str, list[dict]]:
+    rec, det = result["recognition"], result["detection"]
+
+    def mean(values):
+        return float(np.mean(values)) if values else float("nan")
+
+    recognition = [{"name": "Chance", "accuracy": 0.5, "thesis": 0.5, "folds": 0}] + [
+        {"name": n, "accuracy": mean(rec.get(n, [])), "thesis": t, "folds": len(rec.get(n, []))}
+        for n, t in THESIS_RECOGNITION.items()
+        if n != "Chance"
+    ]
+    modalities = [{"name": "Chance", "accuracy": 0.5, "thesis": 0.5, "folds": 0}] + [
+        {"name": n, "accuracy": mean(rec.get(n, [])), "thesis": t, "folds": len(rec.get(n, []))}
+        for n, t in THESIS_MODALITIES.items()
+        if n != "Chance"
+    ]
+    detection = []
+    for name, thesis in THESIS_DETECTION.items():
+        row = {"name": name, **{m: mean(det.get(name, {}).get(m, [])) for m in METRICS}}
+        row["images"] = {m: len(det.get(name, {}).get(m, [])) for m in METRICS}
+        row["thesis"] = dict(zip(METRICS, thesis, strict=True))
+        detection.append(row)
+    return {"recognition": recognition, "modalities": modalities, "detection": detection}
+
+
+def _md_accuracy(title: str, rows: list[dict], meta: dict) -> str:
+    lines = [f"# {title}", "", *meta["preamble"], "", "| row | ours | thesis |", "|---|---|---|"]
+    lines += [f"| {r['name']} | {r['accuracy']:.3f} | {r['thesis']:.3f} |" for r in rows]
+    return "\n".join(lines) + "\n"
+
+
+def _md_detection(rows: list[dict], meta: dict) -> str:
+    lines = [
+        "# Grasp detection (thesis Table 2.3)",
+        "",
+        *meta["preamble"],
+        f"Point metric: centre within {POINT_PX:.0f} px of a positive rectangle's centre. Rectangle metric: IoU > 0.25",
+        "(shapely polygons) with an angle difference under 30 deg (wrap-safe). Each cell: ours / thesis.",
+        "",
+        "| row | image-wise point | image-wise rect | object-wise point | object-wise rect |",
+        "|---|---|---|---|---|",
+    ]
+    for r in rows:
+        cells = [f"{r[m]:.3f} / {r['thesis'][m]:.3f}" for m in METRICS]
+        lines.append(f"| {r['name']} | " + " | ".join(cells) + " |")
+    lines += ["", "![detections](grasp-detections.png)", "", "![learned features](grasp-features.png)", ""]
+    return "\n".join(lines)
+
+
+def _png(fig) -> bytes:
+    import matplotlib.pyplot as plt  # noqa: PLC0415
+
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=90)
+    plt.close(fig)
+    return buffer.getvalue()
+
+
+def features_png(net) -> bytes:
+    """Fig. 2.7: the first-layer features with the largest output influence, one row per channel."""
+    import matplotlib  # noqa: PLC0415
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt  # noqa: PLC0415
+
+    w1 = (net.w1 * net.w1_mask).detach().numpy().reshape(7, PATCH, PATCH, -1)
+    influence = np.abs(net.w2.detach().numpy() @ net.w3.detach().numpy())
+    units = np.argsort(-influence)[:8]
+    fig, axes = plt.subplots(7, len(units), figsize=(len(units) * 1.1, 7 * 1.1))
+    for col, unit in enumerate(units):
+        scale = np.abs(w1[..., unit]).max() or 1.0
+        for c in range(7):
+            ax = axes[c, col]
+            ax.imshow(w1[c, :, :, unit], cmap="RdBu", vmin=-scale, vmax=scale)
+            ax.set_xticks([]), ax.set_yticks([])
+            if col == 0:
+                ax.set_ylabel(CHANNELS[c], fontsize=7)
+    fig.suptitle("First-layer features (group regularisation): zeroed modalities show as blank", fontsize=8)
+    return _png(fig)
+
+
+def detections_png(examples: list) -> bytes:
+    import cv2  # noqa: PLC0415
+    import matplotlib  # noqa: PLC0415
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt  # noqa: PLC0415
+
+    from dlrobo_grasp import cornell  # noqa: PLC0415
+
+    fig, axes = plt.subplots(2, 3, figsize=(10, 5.5))
+    for ax in axes.ravel():
+        ax.axis("off")
+    for ax, (image, rect) in zip(axes.ravel(), examples, strict=False):
+        bgr = cv2.imread(str(image.rgb))
+        for truth in cornell.read_rectangles(image.cpos).rectangles:
+            cv2.polylines(bgr, [truth.corners.astype(np.int32)], True, (200, 200, 0), 1)
+        if rect is not None:
+            pts = rect.corners.astype(np.int32)
+            cv2.polylines(bgr, [pts], True, (0, 200, 0), 2)
+            cv2.line(bgr, tuple(pts[0]), tuple(pts[3]), (0, 0, 255), 2)
+            cv2.line(bgr, tuple(pts[1]), tuple(pts[2]), (0, 0, 255), 2)
+        ys, xs = np.nonzero(np.abs(bgr.astype(int) - 230).sum(2) > 60)
+        if len(xs):
+            x0, x1, y0, y1 = max(0, xs.min() - 30), xs.max() + 30, max(0, ys.min() - 30), ys.max() + 30
+            bgr = bgr[y0:y1, x0:x1]
+        ax.imshow(bgr[..., ::-1])
+        ax.set_title(image.rgb.name, fontsize=8)
+    fig.suptitle("Two-stage detections (green, red plates) and the positive labels (cyan)", fontsize=9)
+    return _png(fig)
+
+
+def write(result: dict, results: Path, meta: dict) -> list[Path]:
+    results = Path(results)
+    t = tables(result)
+    base = {k: v for k, v in meta.items() if k != "preamble"}
+    paths = [
+        atomic_write_json(results / "grasp-recognition.json", {**base, "rows": t["recognition"]}),
+        atomic_write_json(results / "grasp-modalities.json", {**base, "rows": t["modalities"]}),
+        atomic_write_json(results / "grasp-detection.json", {**base, "rows": t["detection"]}),
+        atomic_write_bytes(results / "grasp-recognition.md",
+                           _md_accuracy("Grasp recognition (thesis Table 2.1)", t["recognition"], meta).encode()),
+        atomic_write_bytes(results / "grasp-modalities.md",
+                           _md_accuracy("Recognition by modality (thesis Table 2.2)", t["modalities"], meta).encode()),
+        atomic_write_bytes(results / "grasp-detection.md", _md_detection(t["detection"], meta).encode()),
+        atomic_write_bytes(results / "grasp-detections.png", detections_png(result["examples"])),
+        atomic_write_bytes(results / "grasp-features.png", features_png(result["features_net"])),
+    ]  # fmt: skip
+    return paths
