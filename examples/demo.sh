@@ -12,7 +12,7 @@ $DLROBO plugins
 echo "== SAPIEN on the CPU: one RGB-D frame from the simulated PR2's head Kinect"
 .venv/bin/python examples/render_frame.py "$OUT" --robot pr2
 
-echo "== grasp: two-stage deep detection on a shipped Kinect-like frame of a held-out object (per-rectangle path)"
+echo "== grasp: two-stage deep detection on a shipped Kinect-like frame of a held-out object (batched fast path)"
 $DLROBO grasp detect --rgb plugins/grasp/models/sample_rgb.png --depth plugins/grasp/models/sample_depth.png \
   --background plugins/grasp/models/sample_background.png --png "$OUT/grasp_detect.png" --json "$OUT/grasp_detect.json"
 

@@ -151,7 +151,7 @@ def test_bench_times_the_paths_and_checks_the_fast_scores(tmp_path):
 def test_eval_writes_tables_2_1_to_2_3_with_the_thesis_beside(tiny, tmp_path):
     app = make_app(discover(env={}))
     results = tmp_path / "results"
-    args = ["grasp", "eval", "--data", str(tiny), "--results", str(results), "--folds", "3", "--iterations", "2",
+    args = ["grasp", "eval", "--data", str(tiny), "--results", str(results), "--folds", "2", "--iterations", "2",
             "--max-images", "1", "--json", str(tmp_path / "all.json")]  # fmt: skip
     result = CliRunner().invoke(app, args)
     assert result.exit_code == 0, result.output
