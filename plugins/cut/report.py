@@ -21,7 +21,7 @@ def markdown(table: dict) -> str:
         "`dlrobo cut collect` on the simulated PR2 (20 materials, class-balanced split), "
         f"{table['test_windows']} test windows; thesis: 1488 real PR2 cuts.",
         "95% interval: 2.5th to 97.5th percentile of the test windows' errors. Time: one window's 0.5 s",
-        "prediction on one CPU core of this 2-core machine (the thesis's MATLAB timings are not comparable).",
+        "prediction, a window at a time, on this 2-core CPU machine (the thesis's MATLAB timings are not comparable).",
         "",
         "| model | mean (ours) | 95% low | 95% high | mean (thesis) | 95% low | 95% high | predict ms |",
         "|---|---|---|---|---|---|---|---|",
