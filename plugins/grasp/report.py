@@ -110,16 +110,20 @@ def detections_png(examples: list) -> bytes:
         ax.axis("off")
     for ax, (image, rect) in zip(axes.ravel(), examples, strict=False):
         bgr = cv2.imread(str(image.rgb))
-        for truth in cornell.read_rectangles(image.cpos).rectangles:
+        truths = cornell.read_rectangles(image.cpos).rectangles
+        for truth in truths:
             cv2.polylines(bgr, [truth.corners.astype(np.int32)], True, (200, 200, 0), 1)
+        corners = [t.corners for t in truths]
         if rect is not None:
             pts = rect.corners.astype(np.int32)
             cv2.polylines(bgr, [pts], True, (0, 200, 0), 2)
             cv2.line(bgr, tuple(pts[0]), tuple(pts[3]), (0, 0, 255), 2)
             cv2.line(bgr, tuple(pts[1]), tuple(pts[2]), (0, 0, 255), 2)
-        ys, xs = np.nonzero(np.abs(bgr.astype(int) - 230).sum(2) > 60)
-        if len(xs):
-            x0, x1, y0, y1 = max(0, xs.min() - 30), xs.max() + 30, max(0, ys.min() - 30), ys.max() + 30
+            corners.append(rect.corners)
+        if corners:  # zoom on the labels and the detection
+            c = np.concatenate(corners)
+            x0, y0 = np.maximum(c.min(0).astype(int) - 40, 0)
+            x1, y1 = c.max(0).astype(int) + 40
             bgr = bgr[y0:y1, x0:x1]
         ax.imshow(bgr[..., ::-1])
         ax.set_title(image.rgb.name, fontsize=8)
