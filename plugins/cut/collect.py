@@ -162,7 +162,10 @@ def collect(
     out = Path(out)
     mfile = str(materials_file) if materials_file is not None else None
     backend = _backend(robot, mfile)
-    materials, knives = backend.library
+    library = getattr(backend, "library", None)  # (materials, knives) of a cutting backend
+    if library is None:
+        raise BadInputError(f"backend {robot} publishes no material library (its `library`), so it cannot cut")
+    materials, knives = library
     if knife not in knives:
         raise BadInputError(f"unknown knife {knife!r}; known: {', '.join(sorted(knives))}")
     specs = plan(total, seed, sorted(subset or materials), knife)
