@@ -55,12 +55,6 @@ def featurize(rgb: np.ndarray, depth_m: np.ndarray, rows: np.ndarray, focal_px: 
     )
 
 
-def score(net: GraspNetwork, scaler: InputScaler, values, masks, psi) -> np.ndarray:
-    x = torch.from_numpy(scaler(values, masks) * psi.reshape(len(psi), -1))
-    with torch.no_grad():
-        return torch.sigmoid(net(x)).numpy()
-
-
 @dataclass(frozen=True)
 class Detection:
     rectangle: GraspRectangle

@@ -40,9 +40,9 @@ HALF = PATCH // 2
 AREA = PATCH * PATCH
 
 
-#: the planes sampled on a lattice, and which of them each first-layer term multiplies; each term also
-#: carries plain row sums of some of its planes (the band statistics), as extra output columns
-PLANES = ("d", "valid", "Y", "U", "V", "inside", "nx", "ny", "nz", "normal_mask", "d2")
+#: planes sampled on a lattice: 0 d, 1 valid, 2-4 Y U V, 5 inside, 6-8 normals, 9 normal_mask, 10 d^2;
+#: which of them each first-layer term multiplies; each term also carries plain row sums of some of its
+#: planes (the band statistics), as extra output columns
 TERMS = {"depth": (0, 10), "depth_mask": (1,), "colour": (2, 3, 4, 5), "normals": (6, 7, 8, 9)}
 SUMMED = {"depth": (0, 1), "depth_mask": (0,), "colour": (3,), "normals": (3,)}  # image positions in the term
 
@@ -93,7 +93,7 @@ class Group:
     """The candidates of one (angle, lattice step): their shared lattice planes and windows."""
 
     members: np.ndarray  # indices into the frame's rows
-    planes: torch.Tensor  # (11, H, W) the PLANES on the lattice (depth offset by d0)
+    planes: torch.Tensor  # (11, H, W) the planes above (depth offset by d0)
     ys: np.ndarray  # (Kw,) window origins in the planes
     xs: np.ndarray
     window_of: np.ndarray  # (K,) each candidate's window

@@ -20,7 +20,7 @@ from dlrobo.errors import BadInputError
 from dlrobo.files import atomic_write_bytes, atomic_write_json
 from dlrobo_grasp import cornell
 from dlrobo_grasp.detector import UNIT_MODALITY, InputScaler
-from dlrobo_grasp.features import rectangle_features
+from dlrobo_grasp.features import prepare_frame, rectangle_features
 from dlrobo_grasp.network import GraspNetwork, NetworkConfig, finetune, pretrain
 
 FOCAL_PX = 580.0  # a Kinect's (57 deg over 640 px), used for the normals' scale on Cornell images
@@ -64,11 +64,12 @@ def load_cases(index: cornell.CornellIndex, images: list[int] | None = None) -> 
             skipped_images += 1
             continue
         rgb, depth = read
+        frame = prepare_frame(rgb, depth, FOCAL_PX)  # once per image, shared by its rectangles
         skipped_nan += pos.skipped_nan + neg.skipped_nan
         for label, rects in ((1, pos.rectangles), (0, neg.rectangles)):
             for r in rects:
                 try:
-                    f = rectangle_features(rgb, depth, r, FOCAL_PX)
+                    f = rectangle_features(rgb, depth, r, FOCAL_PX, frame)
                 except BadInputError:
                     continue
                 vals.append(f.values), masks.append(f.mask), psis.append(f.scaling())

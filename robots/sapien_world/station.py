@@ -10,8 +10,6 @@ downloaded), so the arm is this operational-space model, not a joint chain.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import sapien
 
@@ -100,8 +98,3 @@ class CuttingStation:
         )
         self.scene.step()
         self.time_s += CONTROL_PERIOD_S
-
-
-def cut_rate_m_s(depth_m: float, time_s: float) -> float:
-    """The thesis's cutting rate: vertical distance cut over the time taken."""
-    return depth_m / time_s if time_s > 0 else math.nan
