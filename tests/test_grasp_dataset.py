@@ -44,6 +44,14 @@ def test_trial_tells_a_grasp_across_the_short_side_from_one_along_the_long_side(
     assert not world.trial(box, place, TopDownGrasp(0.0, 0.0, 0.01, 0.4))
 
 
+def test_trial_fails_when_the_plates_land_on_the_object():
+    world = GraspWorld()
+    box = next(o for o in library(0) if o.name == "box" and o.parts[0].size[0] > 0.05 and o.parts[0].size[1] < 0.035)
+    place, width = Placement(0.0, 0.0, 0.4), 2 * box.parts[0].size[1]  # the short side (half sizes)
+    assert world.trial(box, place, TopDownGrasp(0.0, 0.0, 0.01, 0.4 + np.pi / 2, width + 0.01))
+    assert not world.trial(box, place, TopDownGrasp(0.0, 0.0, 0.01, 0.4 + np.pi / 2, 0.6 * width))
+
+
 def test_tiny_dataset_reads_back_as_cornell(tiny):
     index = cornell.scan(tiny)
     manifest = json.loads((tiny / "manifest.json").read_text())

@@ -4,8 +4,9 @@ Image i is drawn from the seed sequence (seed, i): an object of the procedural l
 object id of z.txt), placed on the white table at a random position and yaw, seen by the Kinect-like
 camera (with its noise and missing returns), plus the bare table as background image. Candidate
 rectangles come from the detection search space (background subtraction, PR2 gripper limits); up to
-MAX_TRIALS of them, in random order, are executed as simulated grasp trials until MAX_PER_LABEL
-positives and negatives are found. An image without any positive is skipped (counted in the manifest).
+MAX_TRIALS of them (see `_trial_order`) are executed as simulated grasp trials, the gripper opened to the
+rectangle's opening, until MAX_PER_LABEL positives and negatives are found. An image without any
+positive is skipped (counted in the manifest).
 Output: pcdNNNNr.png, pcdNNNN.txt (camera-frame points, mm), pcdNNNNcpos/cneg.txt, pcdb_NNNN.png,
 backgroundMapping.txt, z.txt and manifest.json; resumable through records.jsonl.
 """
@@ -27,7 +28,7 @@ from dlrobo_grasp.rectangles import GraspRectangle
 
 FORMAT, VERSION = "dlrobo-grasp-dataset", 1
 PRESETS = {"cornell": 1000, "small": 200, "tiny": 3}
-MAX_TRIALS, MAX_PER_LABEL = 30, 5
+MAX_TRIALS, MAX_PER_LABEL = 48, 8
 _STATE: dict = {}
 
 
@@ -59,19 +60,41 @@ def _grasp_of(row: np.ndarray, depth: np.ndarray, intrinsics, camera_pose):
     top = float(pixel_to_world(u[ok], v[ok], z[ok], intrinsics, camera_pose)[:, 2].max())
     centre = pixel_to_world(np.array([cx]), np.array([cy]), np.array([z_centre]), intrinsics, camera_pose)[0]
     d = ends[1] - ends[0]
-    return TopDownGrasp(float(centre[0]), float(centre[1]), max(0.004, top - 0.02), float(np.arctan2(d[1], d[0])))
+    return TopDownGrasp(
+        float(centre[0]),
+        float(centre[1]),
+        max(0.004, top - 0.02),
+        float(np.arctan2(d[1], d[0])),
+        float(np.hypot(d[0], d[1])),
+    )
 
 
 def _trial_order(rows: np.ndarray, mask: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """Up to MAX_TRIALS candidates: half centred on the object (within 15 px of its centroid, where
-    grasps across it are), half from anywhere, interleaved, so both labels turn up."""
-    ys, xs = np.nonzero(mask)
-    near = np.hypot(rows[:, 0] - xs.mean(), rows[:, 1] - ys.mean()) < 15
-    central = rng.permutation(np.flatnonzero(near))[: MAX_TRIALS // 2]
-    anywhere = rng.permutation(len(rows))[:MAX_TRIALS]
-    order = [int(k) for pair in zip(central, anywhere, strict=False) for k in pair]
-    order += [int(k) for k in anywhere[len(central) :]]
-    return np.array(list(dict.fromkeys(order))[:MAX_TRIALS], dtype=int)
+    """Up to MAX_TRIALS candidates, in random order: two of three from those that look like a grasp (the
+    centre on the object, both short edges off it, as a person labelling Cornell would draw one), one of
+    three from anywhere, interleaved, so that both labels turn up."""
+    h, w = mask.shape
+    axis = np.stack([np.cos(rows[:, 2]), np.sin(rows[:, 2])], axis=1) * rows[:, 3:4] / 2
+
+    def on(points: np.ndarray) -> np.ndarray:
+        u = np.clip(points[:, 0].astype(int), 0, w - 1)
+        v = np.clip(points[:, 1].astype(int), 0, h - 1)
+        return mask[v, u]
+
+    looks = on(rows[:, :2]) & ~on(rows[:, :2] - axis) & ~on(rows[:, :2] + axis)
+    guided = iter(rng.permutation(np.flatnonzero(looks)))
+    anywhere = iter(rng.permutation(len(rows)))
+    order: dict[int, None] = {}
+    for k in range(3 * len(rows)):
+        pick = next(anywhere, None) if k % 3 == 2 else next(guided, None)
+        if pick is None:
+            pick = next(anywhere, None)
+        if pick is None:
+            break
+        order[int(pick)] = None
+        if len(order) >= MAX_TRIALS:
+            break
+    return np.array(list(order), dtype=int)
 
 
 def _render_one(job: tuple[int, int, str]) -> dict:

@@ -1,7 +1,8 @@
 """Tabletop grasping in SAPIEN: a Kinect-like view of one object, and simulated grasp trials that label
-grasp rectangles (as Jacquard was labelled): a parallel-jaw gripper descends vertically at the grasp
-point with its jaws across the rectangle's opening axis, closes, lifts 30 cm and holds 1 s; the grasp
-is positive when the object is still held.
+grasp rectangles (as Jacquard was labelled): a parallel-jaw gripper opened to the rectangle's opening
+descends vertically at the grasp point with its jaws across the rectangle's opening axis, closes, lifts
+30 cm and holds 1 s; the grasp is positive when the object is still held. A plate that lands on the
+object instead of beside it makes the grasp fail, as it would on the real robot.
 
 Objects look as their trimesh surfaces (`dlrobo_sapien.objects.mesh`) and collide as their primitive
 parts. Two scenes per process: one that renders (table, lights, camera) and one for physics only (never
@@ -36,13 +37,15 @@ class Placement:
 
 @dataclass(frozen=True)
 class TopDownGrasp:
-    """Gripper centre (x, y) in the table frame, fingertip height, and the direction of the opening axis
-    (the line the jaws close along), in metres and radians."""
+    """Gripper centre (x, y) in the table frame, fingertip height, the direction of the opening axis
+    (the line the jaws close along) and how far the jaws open before closing (the rectangle's opening:
+    its short edges are where the plates go down), in metres and radians."""
 
     x: float
     y: float
     fingertip_z: float
     yaw: float
+    opening: float = GRIPPER_MAX_OPENING_M
 
 
 def _pose(part: Part, placement: Placement) -> sapien.Pose:
@@ -157,7 +160,8 @@ class GraspWorld:
         obj = b.build(name="object")
         try:
             start_z = float(obj.get_pose().p[2])
-            open_half = GRIPPER_MAX_OPENING_M / 2
+            # the plates' inner faces at the rectangle's short edges
+            open_half = min(grasp.opening / 2 + FINGER_HALF[1], GRIPPER_MAX_OPENING_M / 2)
             palm_yaw = grasp.yaw - np.pi / 2  # the fingers close along the palm's y axis
             target = np.array([grasp.x, grasp.y, 0.35, palm_yaw, open_half, open_half])
             self.gripper.set_qpos(target.copy())
