@@ -80,6 +80,27 @@ def test_l1_sweep_fits_each_cardinality(k):
     assert beta >= 1.0
 
 
+def test_the_refit_on_the_support_undoes_the_shrinkage():
+    """At cardinality 3 the L1 penalty is strong; refit on its support, the model is calibrated again
+    (mean predicted probability = the positive rate) and finds more of the rare class."""
+    from dlrobo_avoid.model import _l1_sweep
+
+    rng = np.random.default_rng(3)
+    x = rng.random((4000, N_FEATURES)).astype(np.float32)
+    true = np.zeros(N_FEATURES)
+    true[:6] = 3.0
+    y = (x @ true + rng.normal(0, 0.7, 4000) > 12.0).astype(int)  # about a fifth positive
+    w, b, _ = fit_band(x, y, 3)
+    w_l1, b_l1, _ = _l1_sweep(x, y, 3, 9)
+    assert set(np.flatnonzero(w)) == set(np.flatnonzero(w_l1))
+
+    def prob(w, b):
+        return 1 / (1 + np.exp(-(x @ w + b)))
+
+    assert abs(prob(w, b).mean() - y.mean()) < 0.01 < abs(prob(w_l1, b_l1).mean() - y.mean())
+    assert ((prob(w, b) > 0.5) & (y == 1)).sum() > ((prob(w_l1, b_l1) > 0.5) & (y == 1)).sum()
+
+
 def test_spatially_varying_model_has_three_bands():
     rng = np.random.default_rng(1)
     feats = [rng.random((6, 8, N_FEATURES)).astype(np.float32) for _ in range(4)]

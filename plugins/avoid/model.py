@@ -3,7 +3,10 @@
 A model maps a region's 110 scaled features to an obstacle logit theta^T x + b. With spatially varying
 models (sec. 4.4.4) the image is divided vertically into three equal bands, each with its own theta.
 The L1 strength beta is swept until the number of non-zero weights fits the cardinality the hardware
-allows (110, 8, 5, 3 in Table 4.1).
+allows (110, 8, 5, 3 in Table 4.1). The L1 penalty then only chooses the features: the weights on that
+support are refit with a weak L2 penalty (the "relaxed lasso"), because a penalty strong enough to keep
+three weights also shrinks them towards zero and biases the logit towards the majority label, which
+costs recall on thin obstacles; the zeros stay zeros, so the cardinality holds.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ import numpy as np
 from dlrobo_avoid.features import N_FEATURES, RegionGrid
 
 MAX_TRAINING_REGIONS = 8_000  # per (class, band): a stratified sample keeps each fit within seconds
+REFIT_C = 10.0  # inverse L2 strength of the refit on the chosen support
 
 
 @dataclass(frozen=True)
@@ -76,8 +80,29 @@ def _fit_l1(x: np.ndarray, y: np.ndarray, beta: float):
     return clf.coef_.ravel().copy(), float(clf.intercept_[0])
 
 
+def _refit(x: np.ndarray, y: np.ndarray, w: np.ndarray, b: float) -> tuple[np.ndarray, float]:
+    """The weights on the support of w refit with a weak L2 penalty (module docstring)."""
+    from sklearn.linear_model import LogisticRegression  # noqa: PLC0415
+
+    support = np.flatnonzero(w)
+    if support.size == 0:
+        return w, b
+    clf = LogisticRegression(C=REFIT_C, max_iter=1000).fit(x[:, support], y)
+    out = np.zeros_like(w)
+    out[support] = clf.coef_.ravel()
+    return out, float(clf.intercept_[0])
+
+
 def fit_band(x: np.ndarray, y: np.ndarray, cardinality: int, steps: int = 9) -> tuple[np.ndarray, float, float]:
-    """Weights, bias and beta of the weakest L1 penalty whose model has <= `cardinality` non-zeros."""
+    """Weights, bias and beta of the weakest L1 penalty whose model has <= `cardinality` non-zeros, the
+    weights refit on that support."""
+    w, b, beta = _l1_sweep(x, y, cardinality, steps)
+    if np.isfinite(beta):
+        w, b = _refit(x, y, w, b)
+    return w, b, beta
+
+
+def _l1_sweep(x: np.ndarray, y: np.ndarray, cardinality: int, steps: int) -> tuple[np.ndarray, float, float]:
     if y.min() == y.max():  # e.g. no obstacle ever seen in this band: a constant (smoothed prior) model
         prior = (y.sum() + 0.5) / (y.size + 1.0)
         return np.zeros(x.shape[1]), float(np.log(prior / (1 - prior))), float("inf")
