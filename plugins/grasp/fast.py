@@ -9,16 +9,17 @@ mean) (the input scaler folded into the weights):
   a_j = psi_d [ (S_rows(W'_d . m_d (d - d0)) - (mu - d0) S_rows(W'_d . m_d)) / sigma - S_rows(K_d . m_d) ]
       + psi_c S_rows(W'_c . x_c - K_c . m_c) + psi_n S_rows(W'_n . x_n - K_n . m_n) + b_j
 
-where S_rows sums the rows of the candidate's jaw band. Each term is computed once per window as a row
-by row product with the weights (one batched matrix product per term), cumulated over rows, and read
-off per candidate; the depth mean mu, deviation sigma and the visible fractions behind psi come from
-row sums of the masks the same way. d0 is a per-frame depth offset that keeps float32 sums exact.
+where S_rows sums the rows of the candidate's jaw band. All windows of a frame are gathered together
+(`Windows`); each term is computed per window and per run of rows between band edges (one matrix
+product each), cumulated over the runs, and read off per candidate; the depth mean mu, deviation
+sigma and the visible fractions behind psi come from row sums of the masks the same way. d0 is a
+per-frame depth offset that keeps float32 sums exact.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterator
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -40,10 +41,10 @@ HALF = PATCH // 2
 AREA = PATCH * PATCH
 
 
-#: planes sampled on a lattice: 0 d, 1 valid, 2-4 Y U V, 5 inside, 6-8 normals, 9 normal_mask, 10 d^2;
-#: which of them each first-layer term multiplies; each term also carries plain row sums of some of its
-#: planes (the band statistics), as extra output columns
-TERMS = {"depth": (0, 10), "depth_mask": (1,), "colour": (2, 3, 4, 5), "normals": (6, 7, 8, 9)}
+#: the planes sampled on a lattice for each first-layer term; each term also carries plain row sums of
+#: some of its planes (the band statistics), as extra output columns
+TERMS = {"depth": ("d", "d^2"), "depth_mask": ("valid",), "colour": ("Y", "U", "V", "inside"),
+         "normals": ("nx", "ny", "nz", "normal_mask")}  # fmt: skip
 SUMMED = {"depth": (0, 1), "depth_mask": (0,), "colour": (3,), "normals": (3,)}  # image positions in the term
 
 
@@ -71,52 +72,72 @@ def _kernels(net: GraspNetwork, scaler) -> dict[str, torch.Tensor]:
     return out
 
 
-def _windows(planes: torch.Tensor, ys: np.ndarray, xs: np.ndarray, which: tuple[int, ...]) -> torch.Tensor:
-    """The windows of the planes `which`, gathered straight into the row-product layout (24, Kw, 24 * i)."""
-    _, height, width = planes.shape
-    sub = planes[list(which)].reshape(len(which), -1).T.contiguous()  # (H*W, i)
-    r = np.arange(PATCH)
-    flat = (ys[None, :, None] + r[:, None, None]) * width + xs[None, :, None] + r[None, None, :]  # (r, Kw, c)
-    picked = sub.index_select(0, torch.from_numpy(flat.reshape(-1)))
-    return picked.reshape(PATCH, len(ys), PATCH * len(which))
-
-
-def _band_sums(lhs: torch.Tensor, rhs: torch.Tensor, window_of, y0, h) -> torch.Tensor:
-    """Sums over each candidate's band rows of the per-row products of its window: (K, outputs)."""
-    per_row = torch.bmm(lhs, rhs)  # (r, Kw, outputs)
-    cum = torch.cat([torch.zeros_like(per_row[:1]), torch.cumsum(per_row, dim=0)])  # (25, Kw, outputs)
-    return cum[y0 + h, window_of] - cum[y0, window_of]
+CHUNK_WINDOWS = 1024  # windows gathered and multiplied at a time (bounds the working memory)
 
 
 @dataclass
-class Group:
-    """The candidates of one (angle, lattice step): their shared lattice planes and windows."""
+class Windows:
+    """Every 24x24 lattice window a frame's candidates use, all its lattices side by side: the planes
+    of every (angle, lattice step) flattened into one table, each window an origin and a row stride in
+    it, so that the whole frame goes through one gather and one matrix product per term."""
 
-    members: np.ndarray  # indices into the frame's rows
-    planes: torch.Tensor  # (11, H, W) the planes above (depth offset by d0)
-    ys: np.ndarray  # (Kw,) window origins in the planes
-    xs: np.ndarray
-    window_of: np.ndarray  # (K,) each candidate's window
+    planes: dict[str, torch.Tensor]  # per term, (N, its planes): the planes above (depth offset by d0)
+    origin: np.ndarray  # (Kw,) flat index of each window's top-left pixel
+    stride: np.ndarray  # (Kw,) the row length of its lattice
+    step_of: np.ndarray  # (Kw,) its lattice step (windows are sorted by it)
+    window_of: np.ndarray  # (K,) each candidate's window, in the order of the rows
     y0: np.ndarray  # (K,) its band rows y0 .. y0 + h
     h: np.ndarray
 
+    def gather(self, windows: slice) -> dict[str, torch.Tensor]:
+        """Per term, the windows `windows` as (n, 24 rows, 24 cols * its planes)."""
+        r = np.arange(PATCH)
+        origin, stride = self.origin[windows], self.stride[windows]
+        flat = origin[:, None, None] + r[None, :, None] * stride[:, None, None] + r[None, None, :]
+        index = torch.from_numpy(flat.reshape(-1))
+        return {
+            name: table.index_select(0, index).reshape(len(origin), PATCH, PATCH * table.shape[1])
+            for name, table in self.planes.items()
+        }
 
-def groups(frame: Frame, rows: np.ndarray) -> Iterator[Group]:
-    """The frame's candidate rows (cx, cy, angle, opening, jaw), opening >= jaw, grouped by lattice."""
+    def subset(self, keep: np.ndarray) -> Windows:
+        """The candidates `keep` (indices into the rows), in that order, with only the windows they use."""
+        used, window_of = np.unique(self.window_of[keep], return_inverse=True)
+        return Windows(self.planes, self.origin[used], self.stride[used], self.step_of[used], window_of.ravel(),
+                       self.y0[keep], self.h[keep])  # fmt: skip
+
+    def chunks(self) -> Iterator[tuple[slice, np.ndarray]]:
+        """(a slice of windows of one lattice step, the candidates whose windows lie in it), at most
+        CHUNK_WINDOWS windows at a time."""
+        order = np.argsort(self.window_of, kind="stable")
+        sorted_windows = self.window_of[order]
+        edges = [0, *(np.flatnonzero(np.diff(self.step_of)) + 1), len(self.origin)]
+        for run_start, run_end in zip(edges[:-1], edges[1:], strict=True):
+            for start in range(run_start, run_end, CHUNK_WINDOWS):
+                span = slice(start, min(start + CHUNK_WINDOWS, run_end))
+                a, b = np.searchsorted(sorted_windows, [span.start, span.stop])
+                yield span, order[a:b]
+
+
+def windows(frame: Frame, rows: np.ndarray) -> Windows:
+    """The frame's candidate rows (cx, cy, angle, opening, jaw), opening >= jaw, on their lattices."""
     rows = np.asarray(rows, np.float64)
     finite = frame.depth_mm[np.isfinite(frame.depth_mm)]
     d0 = np.float32(np.median(finite) if finite.size else 0.0)
     steps = np.maximum(rows[:, 3], rows[:, 4]) / PATCH  # lattice_step, vectorised
-    keys, group_of = np.unique(np.stack([rows[:, 2], steps], 1), axis=0, return_inverse=True)
+    keys, group_of = np.unique(np.stack([steps, rows[:, 2]], 1), axis=0, return_inverse=True)
     group_of = group_of.ravel()
-    for g, (angle, step) in enumerate(keys):
+    box = bands(rows[:, 3], rows[:, 4])
+    if np.any(box[:, 1] != PATCH):
+        raise ValueError("the fast path needs opening >= jaw")
+    window_of = np.zeros(len(rows), np.int64)
+    planes: dict[str, list[np.ndarray]] = {name: [] for name in TERMS}
+    origins, strides, step_of = [], [], []
+    n_pixels = n_windows = 0
+    for g, (step, angle) in enumerate(keys):
         members = np.flatnonzero(group_of == g)
-        sub = rows[members]
-        box = bands(sub[:, 3], sub[:, 4])
-        if np.any(box[:, 1] != PATCH):
-            raise ValueError("the fast path needs opening >= jaw")
-        a_c, b_c = lattice_centre(sub[:, 0], sub[:, 1], angle, step)
-        centres, window_of = np.unique(np.stack([a_c, b_c], 1), axis=0, return_inverse=True)
+        a_c, b_c = lattice_centre(rows[members, 0], rows[members, 1], angle, step)
+        centres, which = np.unique(np.stack([a_c, b_c], 1), axis=0, return_inverse=True)
         a0, b0 = int(centres[:, 0].min()) - HALF - 1, int(centres[:, 1].min()) - HALF - 1
         width = int(centres[:, 0].max()) - a0 + HALF + 1
         height = int(centres[:, 1].max()) - b0 + HALF + 1
@@ -127,35 +148,54 @@ def groups(frame: Frame, rows: np.ndarray) -> Iterator[Group]:
         valid = np.isfinite(depth) & inside
         normal_mask = normal_ok & valid
         d = np.where(valid, depth - d0, 0.0).astype(np.float32)
-        planes = np.concatenate(
-            [
-                d[None],
-                valid[None],
-                np.where(inside[..., None], np.nan_to_num(yuv), 0.0).transpose(2, 0, 1),
-                inside[None],
-                np.where(normal_mask, normals, 0.0),
-                normal_mask[None],
-                (d * d)[None],
-            ]
-        ).astype(np.float32)
-        yield Group(
-            members,
-            torch.from_numpy(planes),
-            centres[:, 1] - HALF - (b0 + 1),
-            centres[:, 0] - HALF - (a0 + 1),
-            window_of.ravel(),
-            box[:, 2],
-            box[:, 3],
-        )
+        h, w = d.shape
+        colour = np.empty((h, w, 4), np.float32)
+        colour[..., :3] = np.where(inside[..., None], yuv, 0.0)
+        colour[..., 3] = inside
+        normal = np.empty((h, w, 4), np.float32)
+        normal[..., :3] = np.where(normal_mask[..., None], np.moveaxis(normals, 0, -1), 0.0)
+        normal[..., 3] = normal_mask
+        for name, table in (("depth", np.stack([d, d * d], axis=-1)), ("depth_mask", valid[..., None]),
+                            ("colour", colour), ("normals", normal)):  # fmt: skip
+            planes[name].append(table.reshape(h * w, -1))
+        ys = centres[:, 1] - HALF - (b0 + 1)
+        xs = centres[:, 0] - HALF - (a0 + 1)
+        origins.append(n_pixels + ys * w + xs)
+        strides.append(np.full(len(centres), w))
+        step_of.append(np.full(len(centres), step))
+        window_of[members] = n_windows + which.ravel()
+        n_pixels += h * w
+        n_windows += len(centres)
+    return Windows(
+        {name: torch.from_numpy(np.concatenate(tables, dtype=np.float32)) for name, tables in planes.items()},
+        np.concatenate(origins).astype(np.int64),
+        np.concatenate(strides).astype(np.int64),
+        np.concatenate(step_of),
+        window_of,
+        box[:, 2],
+        box[:, 3],
+    )
 
 
-def _group_pre(g: Group, kernels: dict, k: int, mask_scaling: bool) -> torch.Tensor:
-    """(len(g.members), k) first-layer pre-activations (without the bias) of one group's candidates."""
-    window_of, y0, h = g.window_of, g.y0, g.h
-    sums = {
-        name: _band_sums(_windows(g.planes, g.ys, g.xs, which), kernels[name], window_of, y0, h)
-        for name, which in TERMS.items()
-    }
+def _band_sums(lhs: torch.Tensor, rhs: torch.Tensor, window_of, y0, h) -> torch.Tensor:
+    """Sums over each candidate's band rows of the products of its window with the kernel: (K, outputs).
+
+    lhs (Kw, 24 rows, 24 cols * planes), rhs (24 rows, 24 cols * planes, outputs). The band edges of the
+    candidates cut the 24 rows into segments; each segment is one matrix product over all its rows (a
+    view of lhs, no copy), and a band is a run of segments."""
+    kw, r, width = lhs.shape
+    edges = np.unique(np.concatenate([y0, y0 + h]))
+    segments = [lhs[:, a:b].reshape(kw, (b - a) * width) @ rhs[a:b].reshape((b - a) * width, -1)
+                for a, b in zip(edges[:-1], edges[1:], strict=True)]  # fmt: skip
+    cum = torch.cumsum(torch.stack([torch.zeros_like(segments[0]), *segments]), dim=0)  # (segments + 1, Kw, out)
+    return cum[np.searchsorted(edges, y0 + h), window_of] - cum[np.searchsorted(edges, y0), window_of]
+
+
+def _chunk_pre(
+    picked: dict[str, torch.Tensor], kernels: dict, k: int, mask_scaling: bool, window_of, y0, h
+) -> torch.Tensor:
+    """(len(window_of), k) first-layer pre-activations (without the bias) of candidates of gathered windows."""
+    sums = {name: _band_sums(lhs, kernels[name], window_of, y0, h) for name, lhs in picked.items()}
     n_d = sums["depth_mask"][:, 2 * k].double().numpy()
     sum_d, sum_d2 = (sums["depth"][:, k + j].double().numpy() for j in (0, 1))
     mu = np.where(n_d > 0, sum_d / np.maximum(n_d, 1), 0.0)
@@ -175,21 +215,19 @@ def _group_pre(g: Group, kernels: dict, k: int, mask_scaling: bool) -> torch.Ten
     )
 
 
-def _subgroup(g: Group, keep: np.ndarray) -> Group:
-    """The candidates `keep` (positions in g.members) of a group, with only the windows they use."""
-    used, window_of = np.unique(g.window_of[keep], return_inverse=True)
-    return Group(g.members[keep], g.planes, g.ys[used], g.xs[used], window_of.ravel(), g.y0[keep], g.h[keep])
-
-
 def first_layer(
     net: GraspNetwork, scaler, frame: Frame, rows: np.ndarray, mask_scaling: bool = True, cached=None
 ) -> torch.Tensor:
     """(K, k1) first-layer pre-activations of candidate rows (cx, cy, angle, opening, jaw), opening >= jaw;
-    without `mask_scaling` psi is 1 (the ablation of Table 2.3). `cached`: the frame's groups, if known."""
+    without `mask_scaling` psi is 1 (the ablation of Table 2.3). `cached`: the rows' Windows, if known."""
     kernels, k = _kernels(net, scaler), net.w1.shape[1]
-    out = torch.zeros(len(rows), k)
-    for g in cached if cached is not None else groups(frame, rows):
-        out[torch.from_numpy(g.members)] = _group_pre(g, kernels, k, mask_scaling)
+    win = cached if cached is not None else windows(frame, rows)
+    out = torch.zeros(len(win.window_of), k)
+    for span, members in win.chunks():
+        local = win.window_of[members] - span.start
+        out[torch.from_numpy(members)] = _chunk_pre(
+            win.gather(span), kernels, k, mask_scaling, local, win.y0[members], win.h[members]
+        )
     return out + net.b1.detach()
 
 
@@ -204,20 +242,10 @@ def score_two_stage(
     """(first-pass probabilities of all rows, the top rows' indices, their large-network probabilities):
     the lattice planes are sampled once and serve both passes."""
     with torch.no_grad():
-        cached = list(groups(frame, rows))
-        first = _head(small, first_layer(small, scaler, frame, rows, cached=cached))
+        win = windows(frame, rows)
+        first = _head(small, first_layer(small, scaler, frame, rows, cached=win))
         keep = np.argsort(-first, kind="stable")[:top]
-        chosen = np.zeros(len(rows), bool)
-        chosen[keep] = True
-        position = np.full(len(rows), -1)
-        position[keep] = np.arange(len(keep))
-        subgroups = []
-        for g in cached:
-            inside = np.flatnonzero(chosen[g.members])
-            if len(inside):
-                sub = _subgroup(g, inside)
-                subgroups.append(replace(sub, members=position[sub.members]))
-        second = _head(large, first_layer(large, scaler, frame, rows[keep], cached=subgroups))
+        second = _head(large, first_layer(large, scaler, frame, rows[keep], cached=win.subset(keep)))
     return first, keep, second
 
 
@@ -226,28 +254,31 @@ def patches(frame: Frame, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     the same features as `features_at` rectangle by rectangle (for baselines that need whole patches)."""
     values = np.zeros((len(rows), 7, PATCH, PATCH), np.float32)
     masks = np.zeros((len(rows), 7, PATCH, PATCH), bool)
-    order = (0, 1, 2, 3, 4, 5, 6, 7, 8, 9)  # planes d, valid, Y, U, V, inside, nx, ny, nz, normal_mask
-    for g in groups(frame, rows):
-        win = _windows(g.planes, g.ys, g.xs, order).reshape(PATCH, len(g.ys), PATCH, len(order))
-        win = win.permute(1, 3, 0, 2).numpy()[g.window_of]  # (K, planes, r, c)
-        in_band = np.arange(PATCH)[None, :] >= g.y0[:, None]
-        in_band &= np.arange(PATCH)[None, :] < (g.y0 + g.h)[:, None]
-        band_mask = np.broadcast_to(in_band[:, :, None], (len(g.members), PATCH, PATCH))
-        valid = (win[:, 1] > 0) & band_mask
-        inside = (win[:, 5] > 0) & band_mask
-        normal_mask = (win[:, 9] > 0) & band_mask
+    win = windows(frame, rows)
+    for span, members in win.chunks():
+        per_term = {name: t.reshape(t.shape[0], PATCH, PATCH, -1) for name, t in win.gather(span).items()}
+        picked = torch.cat([per_term["depth"][..., :1], per_term["depth_mask"], per_term["colour"],
+                            per_term["normals"]], dim=3)  # fmt: skip
+        picked = picked.permute(0, 3, 1, 2).numpy()  # (n, planes 0-9, r, c)
+        w = picked[win.window_of[members] - span.start]
+        y0, h = win.y0[members], win.h[members]
+        in_band = (np.arange(PATCH)[None, :] >= y0[:, None]) & (np.arange(PATCH)[None, :] < (y0 + h)[:, None])
+        band_mask = np.broadcast_to(in_band[:, :, None], (len(members), PATCH, PATCH))
+        valid = (w[:, 1] > 0) & band_mask
+        inside = (w[:, 5] > 0) & band_mask
+        normal_mask = (w[:, 9] > 0) & band_mask
         n = valid.sum((1, 2))
-        d = win[:, 0].astype(np.float64)
+        d = w[:, 0].astype(np.float64)
         mu = np.where(n > 0, (d * valid).sum((1, 2)) / np.maximum(n, 1), 0.0)
         var = np.where(n > 0, ((d - mu[:, None, None]) ** 2 * valid).sum((1, 2)) / np.maximum(n, 1), 0.0)
         sigma = np.maximum(np.sqrt(var), MIN_DEPTH_STD_MM)
-        v = np.zeros((len(g.members), 7, PATCH, PATCH), np.float32)
+        v = np.zeros((len(members), 7, PATCH, PATCH), np.float32)
         v[:, 0] = np.where(valid, (d - mu[:, None, None]) / sigma[:, None, None], 0.0)
-        v[:, 1:4] = np.where(inside[:, None], win[:, 2:5], 0.0)
-        v[:, 4:7] = np.where(normal_mask[:, None], win[:, 6:9], 0.0)
-        values[g.members] = v
-        masks[g.members] = np.concatenate([valid[:, None], np.repeat(inside[:, None], 3, 1),
-                                           np.repeat(normal_mask[:, None], 3, 1)], 1)  # fmt: skip
+        v[:, 1:4] = np.where(inside[:, None], w[:, 2:5], 0.0)
+        v[:, 4:7] = np.where(normal_mask[:, None], w[:, 6:9], 0.0)
+        values[members] = v
+        masks[members] = np.concatenate([valid[:, None], np.repeat(inside[:, None], 3, 1),
+                                         np.repeat(normal_mask[:, None], 3, 1)], 1)  # fmt: skip
     return values, masks
 
 
