@@ -224,6 +224,7 @@ def run(data: Path, iterations: int = 100, folds: int = 5, seed: int = 0, log: C
             small = fit_network(train, val, SMALL, Variant(), iterations, seed)
             if split == "image":
                 _recognition(recognition, train, val, test, svm, large, iterations, seed)
+                log("  recognition: " + ", ".join(f"{n} {v[-1]:.3f}" for n, v in recognition.items()))
             for k in test_images[:max_images]:
                 image = index.images[k]
                 read = read_image(image)
@@ -247,6 +248,11 @@ def run(data: Path, iterations: int = 100, folds: int = 5, seed: int = 0, log: C
                     detection[name].setdefault(f"{split}_rect", []).append(r)
                 if split == "image" and len(examples) < 6 and rows is not None:
                     examples.append((image, hits["_best"]))
+            so_far = detection.get("SAE, struct. reg. two-stage", {}).get(f"{split}_rect", [])
+            if so_far:
+                log(
+                    f"  two-stage rectangle metric so far ({split}-wise): {np.mean(so_far):.3f} on {len(so_far)} images"
+                )
     return {"recognition": recognition, "detection": detection, "examples": examples, "images": len(index.images),
             "rectangles": int(len(cases.labels)), "features_net": large["SAE, struct. reg."].net}  # fmt: skip
 

@@ -137,7 +137,10 @@ def windows(frame: Frame, rows: np.ndarray) -> Windows:
     for g, (step, angle) in enumerate(keys):
         members = np.flatnonzero(group_of == g)
         a_c, b_c = lattice_centre(rows[members, 0], rows[members, 1], angle, step)
-        centres, which = np.unique(np.stack([a_c, b_c], 1), axis=0, return_inverse=True)
+        a_min, b_min = int(a_c.min()), int(b_c.min())
+        span = int(b_c.max()) - b_min + 1
+        keys_1d, which = np.unique((a_c - a_min) * span + (b_c - b_min), return_inverse=True)
+        centres = np.stack([keys_1d // span + a_min, keys_1d % span + b_min], 1)
         a0, b0 = int(centres[:, 0].min()) - HALF - 1, int(centres[:, 1].min()) - HALF - 1
         width = int(centres[:, 0].max()) - a0 + HALF + 1
         height = int(centres[:, 1].max()) - b0 + HALF + 1

@@ -107,7 +107,7 @@ class GraspTask(Task):
         @app.command("eval")
         def evaluate(
             data: Annotated[Path, typer.Option(help="Cornell-format directory (synthetic or real).")] = Path(
-                "out/grasp-small"
+                "out/grasp"
             ),
             results: Annotated[Path, typer.Option(help="Where the tables and figures go.")] = Path("docs/results"),
             json_out: Annotated[Path | None, typer.Option("--json", help="Also write all tables as JSON here.")] = None,

@@ -84,20 +84,20 @@ def candidates(obj: ObjectMask, depth_m: np.ndarray, focal_px: float, gripper: s
         integral = cv2.integral(rotated).astype(np.int64)  # (h + 1, w + 1)
         rx = m[0, 0] * cx + m[0, 1] * cy + m[0, 2]
         ry = m[1, 0] * cx + m[1, 1] * cy + m[1, 2]
-        for opening, jaw in sizes:
-            opening_m = opening * depth / focal_px
-            fits = (opening_m >= lo) & (opening_m <= hi)
-            ax0 = np.clip(np.round(rx - opening / 2).astype(int), 0, w)
-            ax1 = np.clip(np.round(rx + opening / 2).astype(int), 0, w)
-            ay0 = np.clip(np.round(ry - jaw / 2).astype(int), 0, h)
-            ay1 = np.clip(np.round(ry + jaw / 2).astype(int), 0, h)
-            inside = integral[ay1, ax1] - integral[ay0, ax1] - integral[ay1, ax0] + integral[ay0, ax0]
-            keep = fits & (inside >= MIN_OBJECT_FRACTION * opening * jaw)
-            n = int(keep.sum())
-            if n:
-                rows.append(
-                    np.stack([cx[keep], cy[keep], np.full(n, angle), np.full(n, opening), np.full(n, jaw)], axis=1)
-                )
+        opening, jaw = sizes[:, :1], sizes[:, 1:]  # (sizes, 1) against (1, centres)
+        opening_m = opening * depth[None] / focal_px
+        fits = (opening_m >= lo) & (opening_m <= hi)
+        ax0 = np.clip(np.round(rx[None] - opening / 2).astype(int), 0, w)
+        ax1 = np.clip(np.round(rx[None] + opening / 2).astype(int), 0, w)
+        ay0 = np.clip(np.round(ry[None] - jaw / 2).astype(int), 0, h)
+        ay1 = np.clip(np.round(ry[None] + jaw / 2).astype(int), 0, h)
+        inside = integral[ay1, ax1] - integral[ay0, ax1] - integral[ay1, ax0] + integral[ay0, ax0]
+        size_of, centre_of = np.nonzero(fits & (inside >= MIN_OBJECT_FRACTION * opening * jaw))
+        n = len(size_of)
+        if n:
+            rows.append(
+                np.stack([cx[centre_of], cy[centre_of], np.full(n, angle), sizes[size_of, 0], sizes[size_of, 1]], 1)
+            )
     if not rows:
         raise BadInputError(f"no candidate rectangle fits the {gripper} gripper on this object")
     return np.concatenate(rows).astype(np.float32)
