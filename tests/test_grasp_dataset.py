@@ -177,3 +177,17 @@ def test_eval_writes_tables_2_1_to_2_3_with_the_thesis_beside(tiny, tmp_path):
     for png in ("grasp-detections.png", "grasp-features.png"):
         assert (results / png).read_bytes()[:4] == b"\x89PNG"
     assert "| SAE, struct. reg. two-stage |" in (results / "grasp-detection.md").read_text()
+    for row in detection:  # the synthetic data's scenes are known: detections are executed too
+        assert 0.0 <= row["image_trial"] <= 1.0 and 0.0 <= row["object_trial"] <= 1.0
+    assert "executed in simulation" in (results / "grasp-detection.md").read_text()
+
+
+def test_the_trial_judge_replays_the_labelling_trials(tiny, tmp_path):
+    judge = gd.TrialJudge.for_data(tiny)
+    index = cornell.scan(tiny)
+    for image in index.images:
+        for path, label in ((image.cpos, True), (image.cneg, False)):
+            for rect in cornell.read_rectangles(path).rectangles:
+                assert judge.executes(image.number, rect) == label
+    (tmp_path / "manifest.json").write_text("{not json")
+    assert gd.TrialJudge.for_data(tmp_path) is None and gd.TrialJudge.for_data(tmp_path / "absent") is None

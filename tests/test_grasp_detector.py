@@ -97,6 +97,10 @@ def test_fast_path_scores_equal_the_per_rectangle_reference():
     from dlrobo_grasp.features import features_at
 
     values, masks = patches(frame, rows[pick[:40]])
+    from dlrobo_grasp.fast import windows
+
+    shared = patches(frame, rows[pick[:40]], windows(frame, rows).subset(pick[:40]))  # as eval does it
+    assert np.array_equal(shared[0], values) and np.array_equal(shared[1], masks)
     for k, row in enumerate(rows[pick[:40]]):
         one = features_at(frame, *(float(v) for v in row))
         assert np.array_equal(masks[k], one.mask)

@@ -97,10 +97,10 @@ def _trial_order(rows: np.ndarray, mask: np.ndarray, rng: np.random.Generator) -
     return np.array(list(order), dtype=int)
 
 
-def _render_one(job: tuple[int, int, str]) -> dict:
-    index, seed, out = job
-    from dlrobo_grasp.search import candidates, object_mask  # noqa: PLC0415
-    from dlrobo_sapien.grasping import GraspWorld, Placement, camera_points  # noqa: PLC0415
+def _scene(index: int, seed: int):
+    """(world, object, placement, frame, noisy depth, rng) of image `index`: the recipe of the module
+    docstring, shared by the generation and by `TrialJudge`."""
+    from dlrobo_sapien.grasping import GraspWorld, Placement  # noqa: PLC0415
     from dlrobo_sapien.objects import library  # noqa: PLC0415
 
     if "world" not in _STATE:
@@ -112,6 +112,47 @@ def _render_one(job: tuple[int, int, str]) -> dict:
         float(rng.uniform(-0.05, 0.05)), float(rng.uniform(-0.05, 0.05)), float(rng.uniform(0, 2 * np.pi))
     )
     frame, noisy = world.render(spec, placement, rng)
+    return world, spec, placement, frame, noisy, rng
+
+
+class TrialJudge:
+    """Executes detected rectangles on the scenes of a dataset this module wrote: the same simulated
+    grasp trial that labelled it, on the very scene of the image (the simulated counterpart of the
+    thesis's robot experiments, sec. 2.8). `for_data` gives None for any other directory (real Cornell)."""
+
+    def __init__(self, seed: int) -> None:
+        self.seed = seed
+        self._image: tuple[int, tuple] | None = None
+
+    @classmethod
+    def for_data(cls, root: Path) -> TrialJudge | None:
+        import json  # noqa: PLC0415
+
+        try:
+            manifest = json.loads((Path(root) / "manifest.json").read_text())
+        except (OSError, ValueError):
+            return None
+        if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
+            return None
+        return cls(int(manifest.get("seed", 0)))
+
+    def executes(self, index: int, rect: GraspRectangle) -> bool:
+        """Whether the gripper, sent to `rect` in image `index`, lifts the object and holds it."""
+        if self._image is None or self._image[0] != index:
+            self._image = (index, _scene(index, self.seed))
+        world, spec, placement, frame, _, _ = self._image[1]
+        cx, cy = rect.center
+        grasp = _grasp_of(np.array([cx, cy, rect.angle, rect.opening, rect.jaw]), frame.depth, frame.intrinsics,
+                          frame.camera_pose)  # fmt: skip
+        return grasp is not None and world.trial(spec, placement, grasp)
+
+
+def _render_one(job: tuple[int, int, str]) -> dict:
+    index, seed, out = job
+    from dlrobo_grasp.search import candidates, object_mask  # noqa: PLC0415
+    from dlrobo_sapien.grasping import camera_points  # noqa: PLC0415
+
+    world, spec, placement, frame, noisy, rng = _scene(index, seed)
     background, _ = world.render(None, placement, rng)
     record = {"index": index, "object_id": spec.object_id, "category": spec.category, "name": spec.name}
     try:

@@ -26,8 +26,9 @@ import numpy as np
 import torch
 
 from dlrobo_grasp import cornell
+from dlrobo_grasp.dataset import TrialJudge
 from dlrobo_grasp.detector import UNIT_MODALITY, InputScaler
-from dlrobo_grasp.fast import patches, score_fast
+from dlrobo_grasp.fast import patches, score_fast, windows
 from dlrobo_grasp.features import MODALITY_OF_CHANNEL, PATCH, RectangleFeatures, prepare_frame
 from dlrobo_grasp.network import GraspNetwork, NetworkConfig, finetune, pretrain
 from dlrobo_grasp.rectangles import GraspRectangle, point_metric, rectangle_metric
@@ -191,7 +192,9 @@ def run(data: Path, iterations: int = 100, folds: int = 5, seed: int = 0, log: C
         max_images: int | None = None) -> dict:  # fmt: skip
     index = cornell.scan(data)
     cases = load_cases(index)
-    log(f"{len(cases.labels)} rectangles from {len(index.images)} images")
+    judge = TrialJudge.for_data(data)
+    log(f"{len(cases.labels)} rectangles from {len(index.images)} images"
+        + ("; detections are also executed in simulation" if judge else ""))  # fmt: skip
     splits = {
         "image": cornell.image_wise_folds(index, folds, seed),
         "object": cornell.object_wise_folds(index, folds, seed),
@@ -243,9 +246,12 @@ def run(data: Path, iterations: int = 100, folds: int = 5, seed: int = 0, log: C
                 except Exception:  # noqa: BLE001 - no object or no fitting candidate: counts as a miss
                     rows = None
                 hits = _score_image(rows, rgb, depth, truths, svm, large, small, rng)
+                trials = _execute(judge, image.number, hits) if judge else {}
                 for name, (p, r) in ((n, v) for n, v in hits.items() if not n.startswith("_")):
                     detection.setdefault(name, {}).setdefault(f"{split}_point", []).append(p)
                     detection[name].setdefault(f"{split}_rect", []).append(r)
+                    if name in trials:
+                        detection[name].setdefault(f"{split}_trial", []).append(trials[name])
                 if split == "image" and len(examples) < 6 and rows is not None:
                     examples.append((image, hits["_best"]))
             so_far = detection.get("SAE, struct. reg. two-stage", {}).get(f"{split}_rect", [])
@@ -283,35 +289,47 @@ def _recognition(out: dict, train: Cases, val: Cases, test: Cases, svm, large, i
         out.setdefault(name, []).append(accuracy(scorer.score(seen.values, seen.masks, seen.psi)))
 
 
+def _execute(judge: TrialJudge, number: int, hits: dict) -> dict[str, float]:
+    """Each row's detection executed in simulation on the image's own scene (1 = lifted and held);
+    chance: the success rate of its random candidates."""
+    if not hits["_rects"]:  # nothing detected: every row fails
+        return {name: 0.0 for name in hits if not name.startswith("_")}
+    return {name: float(np.mean([judge.executes(number, r) for r in rects])) for name, rects in hits["_rects"].items()}
+
+
 def _score_image(rows, rgb, depth, truths, svm, large, small, rng) -> dict:
     names = ["Chance", "Jiang et al. (hand-designed features + SVM)", "SAE, no mask-based scaling",
              "SAE, separate layer-1 feat.", "SAE, L1 reg.", "SAE, struct. reg., 1st pass only",
              "SAE, struct. reg., 2nd pass only", "SAE, struct. reg. two-stage"]  # fmt: skip
     if rows is None:
-        return {**{n: (False, False) for n in names}, "_best": None}
+        return {**{n: (False, False) for n in names}, "_best": None, "_rects": {}}
     frame = prepare_frame(rgb, depth, FOCAL_PX)
-    scores = {name: score_fast(s.net, s.scaler, frame, rows, s.variant.mask_scaling) for name, s in large.items()}
-    scores["small"] = score_fast(small.net, small.scaler, frame, rows)
+    win = windows(frame, rows)  # the lattices, sampled once for every model
+    scores = {name: score_fast(s.net, s.scaler, frame, rows, s.variant.mask_scaling, win) for name, s in large.items()}
+    scores["small"] = score_fast(small.net, small.scaler, frame, rows, cached=win)
     svm_scores = []
     for start in range(0, len(rows), CHUNK):  # whole patches for the hand features, in bounded memory
-        svm_scores.append(svm.score(*patches(frame, rows[start : start + CHUNK])))
+        part = np.arange(start, min(start + CHUNK, len(rows)))
+        svm_scores.append(svm.score(*patches(frame, rows[part], win.subset(part))))
     scores["svm"] = np.concatenate(svm_scores)
 
     def best(scores: np.ndarray, subset: np.ndarray | None = None) -> GraspRectangle:
         k = int(np.argmax(scores)) if subset is None else int(subset[int(np.argmax(scores))])
         return GraspRectangle.from_center(*rows[k])
 
-    out = {}
-    chance = [_detect_metrics(GraspRectangle.from_center(*rows[k]), truths) for k in rng.choice(len(rows), 20)]
-    out["Chance"] = tuple(float(np.mean(c)) for c in zip(*chance, strict=True))
-    out["Jiang et al. (hand-designed features + SVM)"] = _detect_metrics(best(scores["svm"]), truths)
-    for name in ("SAE, no mask-based scaling", "SAE, separate layer-1 feat.", "SAE, L1 reg."):
-        out[name] = _detect_metrics(best(scores[name]), truths)
     first, second_all = scores["small"], scores["SAE, struct. reg."]
     top = np.argsort(-first, kind="stable")[:TOP]
-    out["SAE, struct. reg., 1st pass only"] = _detect_metrics(best(first), truths)
-    out["SAE, struct. reg., 2nd pass only"] = _detect_metrics(best(second_all), truths)
-    two_stage = best(second_all[top], top)
-    out["SAE, struct. reg. two-stage"] = _detect_metrics(two_stage, truths)
-    out["_best"] = two_stage
+    rects = {
+        "Chance": [GraspRectangle.from_center(*rows[k]) for k in rng.choice(len(rows), 20)],
+        "Jiang et al. (hand-designed features + SVM)": [best(scores["svm"])],
+        **{n: [best(scores[n])] for n in ("SAE, no mask-based scaling", "SAE, separate layer-1 feat.", "SAE, L1 reg.")},
+        "SAE, struct. reg., 1st pass only": [best(first)],
+        "SAE, struct. reg., 2nd pass only": [best(second_all)],
+        "SAE, struct. reg. two-stage": [best(second_all[top], top)],
+    }
+    out = {}
+    for name, found in rects.items():  # chance: the mean over its random candidates
+        out[name] = tuple(float(np.mean(m)) for m in zip(*(_detect_metrics(r, truths) for r in found), strict=True))
+    out["_best"] = rects["SAE, struct. reg. two-stage"][0]
+    out["_rects"] = rects
     return out

@@ -79,7 +79,7 @@ CHUNK_WINDOWS = 1024  # windows gathered and multiplied at a time (bounds the wo
 class Windows:
     """Every 24x24 lattice window a frame's candidates use, all its lattices side by side: the planes
     of every (angle, lattice step) flattened into one table, each window an origin and a row stride in
-    it, so that the whole frame goes through one gather and one matrix product per term."""
+    it, so that the whole frame goes through a few large gathers and matrix products."""
 
     planes: dict[str, torch.Tensor]  # per term, (N, its planes): the planes above (depth offset by d0)
     origin: np.ndarray  # (Kw,) flat index of each window's top-left pixel
@@ -252,12 +252,12 @@ def score_two_stage(
     return first, keep, second
 
 
-def patches(frame: Frame, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def patches(frame: Frame, rows: np.ndarray, cached: Windows | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(values, masks), each (K, 7, 24, 24), of every candidate, built from the shared lattice windows:
     the same features as `features_at` rectangle by rectangle (for baselines that need whole patches)."""
     values = np.zeros((len(rows), 7, PATCH, PATCH), np.float32)
     masks = np.zeros((len(rows), 7, PATCH, PATCH), bool)
-    win = windows(frame, rows)
+    win = cached if cached is not None else windows(frame, rows)
     for span, members in win.chunks():
         per_term = {name: t.reshape(t.shape[0], PATCH, PATCH, -1) for name, t in win.gather(span).items()}
         picked = torch.cat([per_term["depth"][..., :1], per_term["depth_mask"], per_term["colour"],
@@ -285,10 +285,12 @@ def patches(frame: Frame, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return values, masks
 
 
-def score_fast(net: GraspNetwork, scaler, frame: Frame, rows: np.ndarray, mask_scaling: bool = True) -> np.ndarray:
-    """P(graspable) of every candidate, the frame's candidates together."""
+def score_fast(
+    net: GraspNetwork, scaler, frame: Frame, rows: np.ndarray, mask_scaling: bool = True, cached=None
+) -> np.ndarray:
+    """P(graspable) of every candidate, the frame's candidates together (`cached`: their Windows)."""
     with torch.no_grad():
-        return _head(net, first_layer(net, scaler, frame, rows, mask_scaling=mask_scaling))
+        return _head(net, first_layer(net, scaler, frame, rows, mask_scaling=mask_scaling, cached=cached))
 
 
 def score_reference(net: GraspNetwork, scaler, frame: Frame, rows: np.ndarray) -> np.ndarray:

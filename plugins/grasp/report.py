@@ -13,6 +13,10 @@ from dlrobo_grasp.evaluate import POINT_PX, THESIS_DETECTION, THESIS_MODALITIES,
 from dlrobo_grasp.features import CHANNELS, PATCH
 
 METRICS = ("image_point", "image_rect", "object_point", "object_rect")
+TRIALS = ("image_trial", "object_trial")  # detections executed in simulation (synthetic data only)
+THESIS_ROBOT = (
+    "the thesis's two-stage system succeeded in 89% of 100 real trials on a PR2 and 84% on a Baxter (sec. 2.8)"
+)
 
 
 def tables(result: dict) -> dict[str, list[dict]]:
@@ -36,6 +40,10 @@ def tables(result: dict) -> dict[str, list[dict]]:
         row = {"name": name, **{m: mean(det.get(name, {}).get(m, [])) for m in METRICS}}
         row["images"] = {m: len(det.get(name, {}).get(m, [])) for m in METRICS}
         row["thesis"] = dict(zip(METRICS, thesis, strict=True))
+        for m in TRIALS:
+            if det.get(name, {}).get(m):
+                row[m] = mean(det[name][m])
+                row["images"][m] = len(det[name][m])
         detection.append(row)
     return {"recognition": recognition, "modalities": modalities, "detection": detection}
 
@@ -54,11 +62,19 @@ def _md_detection(rows: list[dict], meta: dict) -> str:
         f"Point metric: centre within {POINT_PX:.0f} px of a positive rectangle's centre. Rectangle metric: IoU > 0.25",
         "(shapely polygons) with an angle difference under 30 deg (wrap-safe). Each cell: ours / thesis.",
         "",
-        "| row | image-wise point | image-wise rect | object-wise point | object-wise rect |",
-        "|---|---|---|---|---|",
     ]
+    trials = [m for m in TRIALS if any(m in r for r in rows)]
+    if trials:
+        lines += [
+            "Trial: the detection executed in simulation on the image's own scene, by the same grasp trial",
+            f"that labelled the data (lifted 30 cm and held 1 s); chance: its random candidates; {THESIS_ROBOT}.",
+        ]
+    header = ["image-wise point", "image-wise rect", "object-wise point", "object-wise rect"]
+    header += [m.replace("_", "-wise ") for m in trials]
+    lines += ["", "| row | " + " | ".join(header) + " |", "|---" * (len(header) + 1) + "|"]
     for r in rows:
         cells = [f"{r[m]:.3f} / {r['thesis'][m]:.3f}" for m in METRICS]
+        cells += [f"{r[m]:.3f}" if m in r else "-" for m in trials]
         lines.append(f"| {r['name']} | " + " | ".join(cells) + " |")
     lines += ["", "![detections](grasp-detections.png)", "", "![learned features](grasp-features.png)", ""]
     return "\n".join(lines)
