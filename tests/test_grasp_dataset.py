@@ -160,9 +160,13 @@ def test_eval_writes_tables_2_1_to_2_3_with_the_thesis_beside(tiny, tmp_path):
     app = make_app(discover(env={}))
     results = tmp_path / "results"
     args = ["grasp", "eval", "--data", str(tiny), "--results", str(results), "--folds", "2", "--iterations", "2",
-            "--max-images", "1", "--json", str(tmp_path / "all.json")]  # fmt: skip
+            "--max-images", "1", "--json", str(tmp_path / "all.json"), "--work", str(tmp_path / "work")]  # fmt: skip
     result = CliRunner().invoke(app, args)
     assert result.exit_code == 0, result.output
+    first = (results / "grasp-detection.json").read_text()
+    again = CliRunner().invoke(app, args)  # every fold is read back, nothing is retrained
+    assert again.exit_code == 0 and "read back" in again.output and "train," not in again.output, again.output
+    assert json.loads((results / "grasp-detection.json").read_text())["rows"] == json.loads(first)["rows"]
     detection = json.loads((results / "grasp-detection.json").read_text())["rows"]
     names = [r["name"] for r in detection]
     assert names[0] == "Chance" and "SAE, struct. reg. two-stage" in names and len(names) == 8

@@ -184,14 +184,14 @@ def bench(model: Path, json_out: Path | None, repeats: int, reference_repeats: i
 
 
 def evaluate(data: Path, results: Path, json_out: Path | None, iterations: int, folds: int,
-             max_images: int | None) -> dict:  # fmt: skip
+             max_images: int | None, work: Path | None = None) -> dict:  # fmt: skip
     from dlrobo_grasp.evaluate import run  # noqa: PLC0415
     from dlrobo_grasp.report import tables, write  # noqa: PLC0415
 
     if folds < 2:
         raise BadInputError("--folds must be at least 2")
     start = time.perf_counter()
-    result = run(data, iterations, folds, log=console.print, max_images=max_images)
+    result = run(data, iterations, folds, log=console.print, max_images=max_images, work=work)
     meta = {
         "command": command_line(),
         "data": str(data),

@@ -18,6 +18,8 @@ fraction of each modality.
 from __future__ import annotations
 
 import copy
+import io
+import json
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -25,6 +27,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from dlrobo.files import atomic_write_bytes, atomic_write_json
 from dlrobo_grasp import cornell
 from dlrobo_grasp.dataset import TrialJudge
 from dlrobo_grasp.detector import UNIT_MODALITY, InputScaler
@@ -33,7 +36,7 @@ from dlrobo_grasp.features import MODALITY_OF_CHANNEL, PATCH, RectangleFeatures,
 from dlrobo_grasp.network import GraspNetwork, NetworkConfig, finetune, pretrain
 from dlrobo_grasp.rectangles import GraspRectangle, point_metric, rectangle_metric
 from dlrobo_grasp.search import candidates, object_mask
-from dlrobo_grasp.training import FOCAL_PX, LARGE, SMALL, Cases, load_cases, read_image
+from dlrobo_grasp.training import FOCAL_PX, LARGE, SMALL, Cases, fingerprint, load_cases, read_image
 
 POINT_PX = 20.0
 TOP = 100
@@ -189,7 +192,9 @@ def _detect_metrics(rect: GraspRectangle, truths: list[GraspRectangle]) -> tuple
 
 
 def run(data: Path, iterations: int = 100, folds: int = 5, seed: int = 0, log: Callable[[str], None] = print,
-        max_images: int | None = None) -> dict:  # fmt: skip
+        max_images: int | None = None, work: Path | None = None) -> dict:  # fmt: skip
+    """Both cross-validations; with `work`, each finished fold is kept there and a rerun with the same data
+    and settings reads it back instead of recomputing it (a killed evaluation resumes)."""
     index = cornell.scan(data)
     cases = load_cases(index)
     judge = TrialJudge.for_data(data)
@@ -200,67 +205,132 @@ def run(data: Path, iterations: int = 100, folds: int = 5, seed: int = 0, log: C
         "object": cornell.object_wise_folds(index, folds, seed),
     }
     recognition: dict[str, list[float]] = {}
-    detection: dict[str, dict[str, list[bool]]] = {}
-    examples = []
+    detection: dict[str, dict[str, list[float]]] = {}
+    examples: list = []
+    features = None
+    key = {"data": fingerprint(index), "iterations": iterations, "folds": folds, "seed": seed, "max_images": max_images}
+    by_number = {image.number: image for image in index.images}
     for split, fold_of in splits.items():
         for fold in range(folds):
-            test_images = [i for i, f in enumerate(fold_of) if f == fold]
-            train_images = [i for i, f in enumerate(fold_of) if f != fold]
-            if not test_images or len(train_images) < 2:
+            done = _load_fold(work, split, fold, key)
+            record = done if done is not None else _fold(
+                index, cases, split, fold_of, fold, iterations, seed, max_images, judge, log)  # fmt: skip
+            if record is None:
                 continue
-            rng = np.random.default_rng([seed, fold])
-            val_images = set(rng.choice(train_images, max(1, len(train_images) // 10), replace=False).tolist())
-            train = _subset(cases, set(train_images) - val_images)
-            val, test = _subset(cases, val_images), _subset(cases, set(test_images))
-            if len(set(train.labels)) < 2 or len(val.labels) == 0 or len(test.labels) == 0:
-                continue
-            log(f"{split}-wise fold {fold + 1}/{folds}: {len(train.labels)} train, {len(val.labels)} validation, "
-                f"{len(test.labels)} test rectangles")  # fmt: skip
-            svm = HandSVM().fit(train, val)
-            variants = {
-                "SAE, struct. reg.": Variant(),
-                "SAE, L1 reg.": Variant("l1"),
-                "SAE, separate layer-1 feat.": Variant("separate"),
-                "SAE, no mask-based scaling": Variant(mask_scaling=False),
-            }
-            large = {n: fit_network(train, val, LARGE, v, iterations, seed) for n, v in variants.items()}
-            small = fit_network(train, val, SMALL, Variant(), iterations, seed)
-            if split == "image":
-                _recognition(recognition, train, val, test, svm, large, iterations, seed)
-                log("  recognition: " + ", ".join(f"{n} {v[-1]:.3f}" for n, v in recognition.items()))
-            for k in test_images[:max_images]:
-                image = index.images[k]
-                read = read_image(image)
-                truths = cornell.read_rectangles(image.cpos).rectangles
-                if read is None or not truths:
-                    continue
-                rgb, depth = read
-                bg = None
-                if image.background is not None:
-                    import cv2  # noqa: PLC0415
-
-                    bgr = cv2.imread(str(image.background), cv2.IMREAD_COLOR)
-                    bg = None if bgr is None else np.ascontiguousarray(bgr[..., ::-1])
-                try:
-                    rows = candidates(object_mask(rgb, bg, depth), depth, FOCAL_PX, "pr2")
-                except Exception:  # noqa: BLE001 - no object or no fitting candidate: counts as a miss
-                    rows = None
-                hits = _score_image(rows, rgb, depth, truths, svm, large, small, rng)
-                trials = _execute(judge, image.number, hits) if judge else {}
-                for name, (p, r) in ((n, v) for n, v in hits.items() if not n.startswith("_")):
-                    detection.setdefault(name, {}).setdefault(f"{split}_point", []).append(p)
-                    detection[name].setdefault(f"{split}_rect", []).append(r)
-                    if name in trials:
-                        detection[name].setdefault(f"{split}_trial", []).append(trials[name])
-                if split == "image" and len(examples) < 6 and rows is not None:
-                    examples.append((image, hits["_best"]))
+            if done is None and work is not None:
+                _save_fold(work, split, fold, key, record)
+            elif done is not None:
+                log(f"{split}-wise fold {fold + 1}/{folds}: read back from {work}")
+            for name, value in record["recognition"].items():
+                recognition.setdefault(name, []).append(value)
+            for name, metrics in record["detection"].items():
+                for metric, values in metrics.items():
+                    detection.setdefault(name, {}).setdefault(metric, []).extend(values)
+            for number, corners in record["examples"]:
+                if len(examples) < 6 and number in by_number:
+                    examples.append((by_number[number], GraspRectangle(np.array(corners))))
+            features = record["features"]
             so_far = detection.get("SAE, struct. reg. two-stage", {}).get(f"{split}_rect", [])
             if so_far:
                 log(
                     f"  two-stage rectangle metric so far ({split}-wise): {np.mean(so_far):.3f} on {len(so_far)} images"
                 )
     return {"recognition": recognition, "detection": detection, "examples": examples, "images": len(index.images),
-            "rectangles": int(len(cases.labels)), "features_net": large["SAE, struct. reg."].net}  # fmt: skip
+            "rectangles": int(len(cases.labels)), "features": features}  # fmt: skip
+
+
+def _fold_paths(work: Path, split: str, fold: int) -> tuple[Path, Path]:
+    return work / f"{split}-{fold}.json", work / f"{split}-{fold}-features.npz"
+
+
+def _load_fold(work: Path | None, split: str, fold: int, key: dict) -> dict | None:
+    """A fold finished by an earlier run with the same data and settings (the evaluation resumes)."""
+    if work is None:
+        return None
+    record_path, features_path = _fold_paths(Path(work), split, fold)
+    try:
+        record = json.loads(record_path.read_text())
+        if record.get("key") != key:
+            return None
+        with np.load(features_path) as f:
+            record["features"] = {name: f[name] for name in ("w1", "w2", "w3")}
+        return record
+    except (OSError, ValueError, KeyError):
+        return None
+
+
+def _save_fold(work: Path, split: str, fold: int, key: dict, record: dict) -> None:
+    record_path, features_path = _fold_paths(Path(work), split, fold)
+    buffer = io.BytesIO()
+    np.savez(buffer, **record["features"])
+    atomic_write_bytes(features_path, buffer.getvalue())
+    atomic_write_json(record_path, {"key": key, **{k: v for k, v in record.items() if k != "features"}})  # last
+
+
+def _fold(index, cases, split, fold_of, fold, iterations, seed, max_images, judge, log) -> dict | None:
+    """One fold's recognition accuracies, detection outcomes, example detections and learned features."""
+    folds = max(fold_of) + 1
+    test_images = [i for i, f in enumerate(fold_of) if f == fold]
+    train_images = [i for i, f in enumerate(fold_of) if f != fold]
+    if not test_images or len(train_images) < 2:
+        return None
+    rng = np.random.default_rng([seed, fold])
+    val_images = set(rng.choice(train_images, max(1, len(train_images) // 10), replace=False).tolist())
+    train = _subset(cases, set(train_images) - val_images)
+    val, test = _subset(cases, val_images), _subset(cases, set(test_images))
+    if len(set(train.labels)) < 2 or len(val.labels) == 0 or len(test.labels) == 0:
+        return None
+    log(f"{split}-wise fold {fold + 1}/{folds}: {len(train.labels)} train, {len(val.labels)} validation, "
+        f"{len(test.labels)} test rectangles")  # fmt: skip
+    svm = HandSVM().fit(train, val)
+    variants = {
+        "SAE, struct. reg.": Variant(),
+        "SAE, L1 reg.": Variant("l1"),
+        "SAE, separate layer-1 feat.": Variant("separate"),
+        "SAE, no mask-based scaling": Variant(mask_scaling=False),
+    }
+    large = {n: fit_network(train, val, LARGE, v, iterations, seed) for n, v in variants.items()}
+    small = fit_network(train, val, SMALL, Variant(), iterations, seed)
+    recognition: dict[str, float] = {}
+    if split == "image":
+        recognition = _recognition(train, val, test, svm, large, iterations, seed)
+        log("  recognition: " + ", ".join(f"{n} {v:.3f}" for n, v in recognition.items()))
+    detection: dict[str, dict[str, list[float]]] = {}
+    examples = []
+    for k in test_images[:max_images]:
+        image = index.images[k]
+        read = read_image(image)
+        truths = cornell.read_rectangles(image.cpos).rectangles
+        if read is None or not truths:
+            continue
+        rgb, depth = read
+        bg = None
+        if image.background is not None:
+            import cv2  # noqa: PLC0415
+
+            bgr = cv2.imread(str(image.background), cv2.IMREAD_COLOR)
+            bg = None if bgr is None else np.ascontiguousarray(bgr[..., ::-1])
+        try:
+            rows = candidates(object_mask(rgb, bg, depth), depth, FOCAL_PX, "pr2")
+        except Exception:  # noqa: BLE001 - no object or no fitting candidate: counts as a miss
+            rows = None
+        hits = _score_image(rows, rgb, depth, truths, svm, large, small, rng)
+        trials = _execute(judge, image.number, hits) if judge else {}
+        for name, (p, r) in ((n, v) for n, v in hits.items() if not n.startswith("_")):
+            metrics = detection.setdefault(name, {})
+            metrics.setdefault(f"{split}_point", []).append(float(p))
+            metrics.setdefault(f"{split}_rect", []).append(float(r))
+            if name in trials:
+                metrics.setdefault(f"{split}_trial", []).append(trials[name])
+        if split == "image" and rows is not None:
+            examples.append([image.number, hits["_best"].corners.tolist()])
+    net = large["SAE, struct. reg."].net
+    features = {
+        "w1": (net.w1 * net.w1_mask).detach().numpy(),
+        "w2": net.w2.detach().numpy(),
+        "w3": net.w3.detach().numpy(),
+    }
+    return {"recognition": recognition, "detection": detection, "examples": examples[:6], "features": features}
 
 
 RECOGNITION_ROWS = {  # Table 2.1 row -> the trained variant it reads (None: the SVM)
@@ -271,22 +341,24 @@ RECOGNITION_ROWS = {  # Table 2.1 row -> the trained variant it reads (None: the
 }
 
 
-def _recognition(out: dict, train: Cases, val: Cases, test: Cases, svm, large, iterations: int, seed: int) -> None:
+def _recognition(train: Cases, val: Cases, test: Cases, svm, large, iterations: int, seed: int) -> dict[str, float]:
     """Tables 2.1 and 2.2 on one fold: the test rectangles' accuracy of each model."""
 
     def accuracy(scores: np.ndarray) -> float:
         return float(((scores > 0) == test.labels).mean())
 
+    out = {}
     for name, key in RECOGNITION_ROWS.items():
         scores = (
             svm.score(test.values, test.masks) if key is None else large[key].score(test.values, test.masks, test.psi)
         )
-        out.setdefault(name, []).append(accuracy(scores))
-    out.setdefault("RGB + Depth + Surf. Normals", []).append(out["Sparse AE, group reg."][-1])
+        out[name] = accuracy(scores)
+    out["RGB + Depth + Surf. Normals"] = out["Sparse AE, group reg."]
     for name, modalities in MODALITY_CHANNELS.items():
         scorer = fit_network(train, val, LARGE, Variant(modalities=modalities), iterations, seed)
         seen = _restrict(test, scorer.variant)
-        out.setdefault(name, []).append(accuracy(scorer.score(seen.values, seen.masks, seen.psi)))
+        out[name] = accuracy(scorer.score(seen.values, seen.masks, seen.psi))
+    return out
 
 
 def _execute(judge: TrialJudge, number: int, hits: dict) -> dict[str, float]:

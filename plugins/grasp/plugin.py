@@ -116,11 +116,14 @@ class GraspTask(Task):
             max_images: Annotated[
                 int | None, typer.Option(help="Detect on at most this many test images a fold.")
             ] = None,
+            work: Annotated[
+                Path, typer.Option(help="Finished folds are kept here; a rerun with the same settings resumes.")
+            ] = Path("out/grasp-eval"),
         ) -> None:
             """Reproduce Tables 2.1-2.3 (recognition, modalities, detection) by cross-validation."""
             from dlrobo_grasp.commands import evaluate as run_eval  # noqa: PLC0415
 
-            run_eval(data, results, json_out, iterations, folds, max_images)
+            run_eval(data, results, json_out, iterations, folds, max_images, work)
 
         @app.command("bench")
         def bench(

@@ -89,15 +89,15 @@ def _png(fig) -> bytes:
     return buffer.getvalue()
 
 
-def features_png(net) -> bytes:
+def features_png(features: dict) -> bytes:
     """Fig. 2.7: the first-layer features with the largest output influence, one row per channel."""
     import matplotlib  # noqa: PLC0415
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt  # noqa: PLC0415
 
-    w1 = (net.w1 * net.w1_mask).detach().numpy().reshape(7, PATCH, PATCH, -1)
-    influence = np.abs(net.w2.detach().numpy() @ net.w3.detach().numpy())
+    w1 = features["w1"].reshape(7, PATCH, PATCH, -1)
+    influence = np.abs(features["w2"] @ features["w3"])
     units = np.argsort(-influence)[:8]
     fig, axes = plt.subplots(7, len(units), figsize=(len(units) * 1.1, 7 * 1.1))
     for col, unit in enumerate(units):
@@ -161,6 +161,6 @@ def write(result: dict, results: Path, meta: dict) -> list[Path]:
                            _md_accuracy("Recognition by modality (thesis Table 2.2)", t["modalities"], meta).encode()),
         atomic_write_bytes(results / "grasp-detection.md", _md_detection(t["detection"], meta).encode()),
         atomic_write_bytes(results / "grasp-detections.png", detections_png(result["examples"])),
-        atomic_write_bytes(results / "grasp-features.png", features_png(result["features_net"])),
+        atomic_write_bytes(results / "grasp-features.png", features_png(result["features"])),
     ]  # fmt: skip
     return paths
