@@ -13,6 +13,7 @@ backgroundMapping.txt, z.txt and manifest.json; resumable through records.jsonl.
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable
 from pathlib import Path
 
@@ -126,8 +127,6 @@ class TrialJudge:
 
     @classmethod
     def for_data(cls, root: Path) -> TrialJudge | None:
-        import json  # noqa: PLC0415
-
         try:
             manifest = json.loads((Path(root) / "manifest.json").read_text())
         except (OSError, ValueError):

@@ -214,7 +214,7 @@ def run(data: Path, iterations: int = 100, folds: int = 5, seed: int = 0, log: C
         for fold in range(folds):
             done = _load_fold(work, split, fold, key)
             record = done if done is not None else _fold(
-                index, cases, split, fold_of, fold, iterations, seed, max_images, judge, log)  # fmt: skip
+                index, cases, split, fold_of, fold, folds, iterations, seed, max_images, judge, log)  # fmt: skip
             if record is None:
                 continue
             if done is None and work is not None:
@@ -267,9 +267,8 @@ def _save_fold(work: Path, split: str, fold: int, key: dict, record: dict) -> No
     atomic_write_json(record_path, {"key": key, **{k: v for k, v in record.items() if k != "features"}})  # last
 
 
-def _fold(index, cases, split, fold_of, fold, iterations, seed, max_images, judge, log) -> dict | None:
+def _fold(index, cases, split, fold_of, fold, folds, iterations, seed, max_images, judge, log) -> dict | None:
     """One fold's recognition accuracies, detection outcomes, example detections and learned features."""
-    folds = max(fold_of) + 1
     test_images = [i for i, f in enumerate(fold_of) if f == fold]
     train_images = [i for i, f in enumerate(fold_of) if f != fold]
     if not test_images or len(train_images) < 2:
@@ -314,16 +313,16 @@ def _fold(index, cases, split, fold_of, fold, iterations, seed, max_images, judg
             rows = candidates(object_mask(rgb, bg, depth), depth, FOCAL_PX, "pr2")
         except Exception:  # noqa: BLE001 - no object or no fitting candidate: counts as a miss
             rows = None
-        hits = _score_image(rows, rgb, depth, truths, svm, large, small, rng)
-        trials = _execute(judge, image.number, hits) if judge else {}
-        for name, (p, r) in ((n, v) for n, v in hits.items() if not n.startswith("_")):
+        hits, rects = _score_image(rows, rgb, depth, truths, svm, large, small, rng)
+        trials = _execute(judge, image.number, hits, rects) if judge else {}
+        for name, (p, r) in hits.items():
             metrics = detection.setdefault(name, {})
             metrics.setdefault(f"{split}_point", []).append(float(p))
             metrics.setdefault(f"{split}_rect", []).append(float(r))
             if name in trials:
                 metrics.setdefault(f"{split}_trial", []).append(trials[name])
         if split == "image" and rows is not None:
-            examples.append([image.number, hits["_best"].corners.tolist()])
+            examples.append([image.number, rects["SAE, struct. reg. two-stage"][0].corners.tolist()])
     net = large["SAE, struct. reg."].net
     features = {
         "w1": (net.w1 * net.w1_mask).detach().numpy(),
@@ -361,20 +360,18 @@ def _recognition(train: Cases, val: Cases, test: Cases, svm, large, iterations: 
     return out
 
 
-def _execute(judge: TrialJudge, number: int, hits: dict) -> dict[str, float]:
+def _execute(judge: TrialJudge, number: int, hits: dict, rects: dict) -> dict[str, float]:
     """Each row's detection executed in simulation on the image's own scene (1 = lifted and held);
-    chance: the success rate of its random candidates."""
-    if not hits["_rects"]:  # nothing detected: every row fails
-        return {name: 0.0 for name in hits if not name.startswith("_")}
-    return {name: float(np.mean([judge.executes(number, r) for r in rects])) for name, rects in hits["_rects"].items()}
+    chance: the success rate of its random candidates; nothing detected: every row fails."""
+    if not rects:
+        return dict.fromkeys(hits, 0.0)
+    return {name: float(np.mean([judge.executes(number, r) for r in found])) for name, found in rects.items()}
 
 
-def _score_image(rows, rgb, depth, truths, svm, large, small, rng) -> dict:
-    names = ["Chance", "Jiang et al. (hand-designed features + SVM)", "SAE, no mask-based scaling",
-             "SAE, separate layer-1 feat.", "SAE, L1 reg.", "SAE, struct. reg., 1st pass only",
-             "SAE, struct. reg., 2nd pass only", "SAE, struct. reg. two-stage"]  # fmt: skip
+def _score_image(rows, rgb, depth, truths, svm, large, small, rng) -> tuple[dict, dict]:
+    """(point and rectangle metric of each Table 2.3 row, the rectangles each row detected)."""
     if rows is None:
-        return {**{n: (False, False) for n in names}, "_best": None, "_rects": {}}
+        return dict.fromkeys(THESIS_DETECTION, (False, False)), {}
     frame = prepare_frame(rgb, depth, FOCAL_PX)
     win = windows(frame, rows)  # the lattices, sampled once for every model
     scores = {name: score_fast(s.net, s.scaler, frame, rows, s.variant.mask_scaling, win) for name, s in large.items()}
@@ -399,9 +396,7 @@ def _score_image(rows, rgb, depth, truths, svm, large, small, rng) -> dict:
         "SAE, struct. reg., 2nd pass only": [best(second_all)],
         "SAE, struct. reg. two-stage": [best(second_all[top], top)],
     }
-    out = {}
+    hits = {}
     for name, found in rects.items():  # chance: the mean over its random candidates
-        out[name] = tuple(float(np.mean(m)) for m in zip(*(_detect_metrics(r, truths) for r in found), strict=True))
-    out["_best"] = rects["SAE, struct. reg. two-stage"][0]
-    out["_rects"] = rects
-    return out
+        hits[name] = tuple(float(np.mean(m)) for m in zip(*(_detect_metrics(r, truths) for r in found), strict=True))
+    return hits, rects
