@@ -164,7 +164,7 @@ def test_phases_lower_their_objectives_and_training_resumes_after_a_kill(cuts_ti
             phase[2], train.v, train.u, train.target
         )
         assert torch.equal(phase[2].W_ll.weight, torch.zeros_like(phase[2].W_ll.weight))  # phase 2: no recurrence
-    assert metrics["phase3"]["val_rollout_loss"] is not None
+    assert metrics["phase3"]["val_error_mm"] is not None
     # a kill after phase 2: phase 3's checkpoint is missing; the rerun resumes phases 1-2 and redoes 3
     (tmp_path / "w" / "phase3.safetensors").unlink()
     logs.clear()

@@ -15,9 +15,18 @@ import numpy as np
 import torch
 
 from dlrobo_cut.baselines import ARMAX, GaussianProcess, GMMLinear, KNearest, LinearStateSpace, rollout
-from dlrobo_cut.data import FUTURE_BLOCKS, PAST_BLOCKS, B, chain
+from dlrobo_cut.data import FUTURE_BLOCKS, B
 from dlrobo_cut.model import DeepMPC, RecurrentDeep, SimpleDeep, lbfgs, weight_decay
-from dlrobo_cut.training import DECAY, Prepared, Tensors, _load_state, _save_state, train_deepmpc, train_rollout
+from dlrobo_cut.training import (
+    DECAY,
+    Prepared,
+    _load_state,
+    _save_state,
+    absolute,
+    errors_mm,
+    train_deepmpc,
+    train_rollout,
+)
 
 #: Table 3.1 of the thesis: mean, 95% interval low and high at 0.5 s (mm), and our row names.
 THESIS = {
@@ -35,17 +44,6 @@ THESIS = {
 TIMING_WINDOWS = 20
 
 
-def absolute(pred_scaled: np.ndarray, data: Prepared, part: Tensors) -> np.ndarray:
-    """(W, FUTURE*B, 3) absolute positions (m) of scaled relative block predictions, chained."""
-    return chain(pred_scaled * data.scaling.vector("position"), part.anchor[:, PAST_BLOCKS])
-
-
-def errors_mm(predicted: np.ndarray, part: Tensors) -> np.ndarray:
-    """(W, FUTURE*B) L2 distance in mm between predicted and true future positions."""
-    truth = part.position[:, (PAST_BLOCKS + 1) * B : (PAST_BLOCKS + 1 + FUTURE_BLOCKS) * B]
-    return np.linalg.norm(predicted - truth, axis=-1) * 1000.0
-
-
 def _timed(predict_one: Callable[[int], object], count: int) -> float:
     times = []
     for i in range(max(1, count)):
@@ -55,17 +53,18 @@ def _timed(predict_one: Callable[[int], object], count: int) -> float:
     return float(np.median(times) * 1000.0)
 
 
-def _torch_model(name: str, make, train_fn, work: Path, log) -> torch.nn.Module:
+def _torch_model(name: str, make, train_fn, work: Path, log) -> tuple[torch.nn.Module, dict]:
+    """The model trained by `train_fn`, or read back from its checkpoint; with the fit's metrics."""
     model = make()
     ckpt = work / f"{name}.safetensors"
     if ckpt.exists():
-        _load_state(ckpt, model)
+        result = _load_state(ckpt, model)
         log(f"{name}: resumed from {ckpt}")
     else:
         log(f"{name}: training")
         result = train_fn(model)
         _save_state(ckpt, model, result)
-    return model.eval()
+    return model.eval(), result
 
 
 def run(data: Prepared, work: Path, iterations: int = 200, seed: int = 0, log=print) -> dict:
@@ -130,16 +129,23 @@ def run(data: Prepared, work: Path, iterations: int = 200, seed: int = 0, log=pr
         return {"iterations": fit.iterations, "objective": fit.train_loss}
 
     torch.manual_seed(seed)
-    deep("Simple deep", _torch_model("simple_deep", SimpleDeep, one_step, work, log))
-    trained, nonrecurrent, _ = train_deepmpc(data, work / "deepmpc", (iterations,) * 3, seed, log)
+    deep("Simple deep", _torch_model("simple_deep", SimpleDeep, one_step, work, log)[0])
+    trained, nonrecurrent, phases = train_deepmpc(data, work / "deepmpc", (iterations,) * 3, seed, log)
     deep("DeepMPC, non-recurrent", nonrecurrent.eval())
-    torch.manual_seed(seed + 1)
     rollout_fit = lambda m: train_rollout(m, data, iterations, log)  # noqa: E731
-    deep("Recurrent deep", _torch_model("recurrent_deep", RecurrentDeep, rollout_fit, work, log))
+    torch.manual_seed(seed + 1)
+    recurrent, recurrent_fit = _torch_model("recurrent_deep", RecurrentDeep, rollout_fit, work, log)
+    deep("Recurrent deep", recurrent)
     torch.manual_seed(seed + 2)
-    deep("DeepMPC, random init", _torch_model("deepmpc_random_init", DeepMPC, rollout_fit, work, log))
+    random_init, random_fit = _torch_model("deepmpc_random_init", DeepMPC, rollout_fit, work, log)
+    deep("DeepMPC, random init", random_init)
     deep("DeepMPC", trained.eval())
+    curves = {"DeepMPC": phases["phase3"], "Recurrent deep": recurrent_fit, "DeepMPC, random init": random_fit}
     return {
+        "iterations": iterations,
+        # validation error at 0.5 s (mm) against recurrent-training L-BFGS iterations (DeepMPC: phase 3,
+        # after its two pre-training phases)
+        "training_curves": {name: fit.get("val_curve_mm", []) for name, fit in curves.items()},
         "rows": [rows[name] for name in THESIS],
         "horizon_s": [round((k + 1) / 100, 2) for k in range(FUTURE_BLOCKS * B)],
         "test_windows": int(len(test.v)),

@@ -160,6 +160,7 @@ class Fit:
     iterations: int
     train_loss: float
     val_loss: float | None
+    val_curve: list[tuple[int, float]]  # (iterations done, validation loss) after every `every`
 
 
 def lbfgs(
@@ -174,7 +175,7 @@ def lbfgs(
 ) -> Fit:
     """Full-batch L-BFGS (strong Wolfe line search), keeping the iterate with the lowest validation loss."""
     opt = torch.optim.LBFGS(params, lr=1.0, max_iter=every, history_size=20, line_search_fn="strong_wolfe")
-    best_val, best_state, done, loss = math.inf, None, 0, math.nan
+    best_val, best_state, done, loss, curve = math.inf, None, 0, math.nan, []
 
     def closure():
         opt.zero_grad()
@@ -191,8 +192,9 @@ def lbfgs(
             on_progress(done, loss)
         if validate is not None:
             val = validate()
+            curve.append((done, val))
             if val < best_val and state_of is not None:
                 best_val, best_state = val, copy.deepcopy(state_of())
     if best_state is not None and restore is not None:
         restore(best_state)
-    return Fit(done, loss, None if best_val == math.inf else best_val)
+    return Fit(done, loss, None if best_val == math.inf else best_val, curve)

@@ -43,6 +43,10 @@ def markdown(table: dict) -> str:
         "lower (thesis 36%).",
         f"- Lowest upper bound of the 95% interval: {lowest_high['name']} ({lowest_high['ci95_high_mm']:.2f} mm).",
         "",
+        f"Every deep model had {table.get('iterations', '?')} L-BFGS iterations (DeepMPC: per phase). The right",
+        "panel of the figure shows the validation error during recurrent training: what pre-training buys",
+        "at a given training budget.",
+        "",
         "![error against horizon](cut-prediction.png)",
         "",
     ]
@@ -55,7 +59,9 @@ def plot(table: dict) -> bytes:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt  # noqa: PLC0415
 
-    fig, ax = plt.subplots(figsize=(7, 4.5))
+    curves = {name: c for name, c in table.get("training_curves", {}).items() if c}
+    fig, axes = plt.subplots(1, 2 if curves else 1, figsize=(12 if curves else 7, 4.5), squeeze=False)
+    ax = axes[0, 0]
     for row in table["rows"]:
         style = {"lw": 2.5, "color": "black"} if row["name"] == "DeepMPC" else {"lw": 1.2}
         ax.plot(table["horizon_s"], row["curve_mm"], label=row["name"], **style)
@@ -64,6 +70,17 @@ def plot(table: dict) -> bytes:
     ax.set_title("Prediction error against horizon (cf. thesis Fig. 3.7)")
     ax.legend(fontsize=7, ncol=2)
     ax.grid(alpha=0.3)
+    if curves:
+        ax = axes[0, 1]
+        for name, curve in curves.items():
+            style = {"lw": 2.5, "color": "black"} if name == "DeepMPC" else {"lw": 1.2}
+            ax.plot([i for i, _ in curve], [v for _, v in curve], label=name, **style)
+        ax.set_xlabel("L-BFGS iterations of recurrent training (DeepMPC: phase 3, after phases 1-2)")
+        ax.set_ylabel("validation error at 0.5 s (mm)")
+        ax.set_title("Recurrent training")
+        ax.set_yscale("log")
+        ax.legend(fontsize=8)
+        ax.grid(alpha=0.3, which="both")
     fig.tight_layout()
     buffer = io.BytesIO()
     fig.savefig(buffer, format="png", dpi=100)

@@ -20,7 +20,7 @@ import torch
 
 from dlrobo.errors import BadInputError
 from dlrobo.files import atomic_write_bytes, atomic_write_json
-from dlrobo_cut.data import FUTURE_BLOCKS, PAST_BLOCKS, B, Cut, Scaling, split, to_blocks, windows
+from dlrobo_cut.data import FUTURE_BLOCKS, PAST_BLOCKS, B, Cut, Scaling, chain, split, to_blocks, windows
 from dlrobo_cut.model import DeepMPC, lbfgs, rollout_loss, weight_decay
 
 FORMAT, VERSION = "dlrobo-deepmpc", 1
@@ -103,6 +103,17 @@ def prepare(cuts: list[Cut], seed: int = 0, train_stride: int = 3, test_stride: 
     )
 
 
+def absolute(pred_scaled: np.ndarray, data: Prepared, part: Tensors) -> np.ndarray:
+    """(W, FUTURE*B, 3) absolute positions (m) of scaled relative block predictions, chained."""
+    return chain(pred_scaled * data.scaling.vector("position"), part.anchor[:, PAST_BLOCKS])
+
+
+def errors_mm(predicted: np.ndarray, part: Tensors) -> np.ndarray:
+    """(W, FUTURE*B) L2 distance in mm between predicted and true future positions."""
+    truth = part.position[:, (PAST_BLOCKS + 1) * B : (PAST_BLOCKS + 1 + FUTURE_BLOCKS) * B]
+    return np.linalg.norm(predicted - truth, axis=-1) * 1000.0
+
+
 def _save_state(path: Path, model: torch.nn.Module, extra: dict | None = None) -> None:
     from safetensors.torch import save  # noqa: PLC0415
 
@@ -123,7 +134,9 @@ def _load_state(path: Path, model: torch.nn.Module) -> dict:
 
 
 def train_rollout(model: torch.nn.Module, data: Prepared, iterations: int, log: Callable[[str], None]) -> dict:
-    """Phase 3 (and the recurrent baselines): the horizon's chained error, best validation iterate kept."""
+    """Phase 3 (and the recurrent baselines): the horizon's chained error; the iterate with the lowest mean
+    validation error at the horizon's end (mm, the benchmark's metric) is kept, and that error's curve
+    over the iterations is returned with the fit."""
     params = [p for n, p in model.named_parameters() if not n.startswith("D_")]
     train, val = data.train, data.val
 
@@ -132,7 +145,7 @@ def train_rollout(model: torch.nn.Module, data: Prepared, iterations: int, log: 
 
     def validate():
         with torch.no_grad():
-            return float(rollout_loss(model, val.v, val.u, val.target))
+            return float(errors_mm(absolute(model(val.v, val.u).numpy(), data, val), val)[:, -1].mean())
 
     fit = lbfgs(
         params,
@@ -143,7 +156,12 @@ def train_rollout(model: torch.nn.Module, data: Prepared, iterations: int, log: 
         state_of=model.state_dict,
         restore=model.load_state_dict,
     )
-    return {"iterations": fit.iterations, "train_objective": fit.train_loss, "val_rollout_loss": fit.val_loss}
+    return {
+        "iterations": fit.iterations,
+        "train_objective": fit.train_loss,
+        "val_error_mm": fit.val_loss,
+        "val_curve_mm": [[i, round(v, 4)] for i, v in fit.val_curve],
+    }
 
 
 def train_deepmpc(
