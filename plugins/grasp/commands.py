@@ -15,7 +15,7 @@ from dlrobo.frames import encode_png, read_colour
 from dlrobo_grasp import cornell
 from dlrobo_grasp.detector import detect_two_stage
 from dlrobo_grasp.search import candidates, object_mask
-from dlrobo_grasp.training import FOCAL_PX, DetectorPair, fingerprint, load_cases, train_pair
+from dlrobo_grasp.training import FOCAL_PX, TRAIN_PER_LABEL, DetectorPair, fingerprint, load_cases, train_pair
 
 console = Console(stderr=True)
 
@@ -23,10 +23,12 @@ console = Console(stderr=True)
 def train(data: Path, out: Path, regulariser: str, iterations: int) -> Path:
     index = cornell.scan(data)
     start = time.perf_counter()
-    cases = load_cases(index)
+    labelled = load_cases(index)
+    cases = labelled.capped()
     console.print(
-        f"{len(cases.labels)} rectangles ({int(cases.labels.sum())} positive) from {len(index.images)} images; "
-        f"skipped {cases.skipped_nan} NaN rectangles and {cases.skipped_images} unreadable images"
+        f"{len(labelled.labels)} rectangles from {len(index.images)} images, training on {len(cases.labels)} "
+        f"({int(cases.labels.sum())} positive; at most {TRAIN_PER_LABEL} per label and image); "
+        f"skipped {labelled.skipped_nan} NaN rectangles and {labelled.skipped_images} unreadable images"
     )
     pair = train_pair(cases, regulariser=regulariser, iterations=iterations)
     card = {

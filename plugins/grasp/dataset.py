@@ -5,8 +5,11 @@ object id of z.txt), placed on the white table at a random position and yaw, see
 camera (with its noise and missing returns), plus the bare table as background image. Candidate
 rectangles come from the detection search space (background subtraction, PR2 gripper limits); up to
 MAX_TRIALS of them (see `_trial_order`) are executed as simulated grasp trials, the gripper opened to the
-rectangle's opening, until MAX_PER_LABEL positives and negatives are found. An image without any
-positive is skipped (counted in the manifest).
+rectangle's opening, until MAX_POSITIVES positives and MAX_NEGATIVES negatives are found. After each
+success, up to NEIGHBOURS untried lattice neighbours of it (one position step, one angle step) are tried
+next, as a person labelling Cornell marks several rectangles around a good grasp; so the labels cover
+the graspable regions densely, as Jacquard's simulated trials do. An image without any positive is
+skipped (counted in the manifest).
 Output: pcdNNNNr.png, pcdNNNN.txt (camera-frame points, mm), pcdNNNNcpos/cneg.txt, pcdb_NNNN.png,
 backgroundMapping.txt, z.txt and manifest.json; resumable through records.jsonl.
 """
@@ -14,6 +17,7 @@ backgroundMapping.txt, z.txt and manifest.json; resumable through records.jsonl.
 from __future__ import annotations
 
 import json
+from collections import deque
 from collections.abc import Callable
 from pathlib import Path
 
@@ -27,9 +31,10 @@ from dlrobo.workers import map_jobs
 from dlrobo_grasp import cornell
 from dlrobo_grasp.rectangles import GraspRectangle
 
-FORMAT, VERSION = "dlrobo-grasp-dataset", 1
+FORMAT, VERSION = "dlrobo-grasp-dataset", 2
 PRESETS = {"cornell": 1000, "small": 200, "tiny": 3}
-MAX_TRIALS, MAX_PER_LABEL = 48, 8
+MAX_TRIALS, MAX_POSITIVES, MAX_NEGATIVES, NEIGHBOURS = 96, 24, 12, 3
+NEIGHBOUR_PX, NEIGHBOUR_RAD = 15.0, np.radians(16.0)  # one lattice step (10 px, diagonals 14) and 15 deg
 _STATE: dict = {}
 
 
@@ -98,6 +103,14 @@ def _trial_order(rows: np.ndarray, mask: np.ndarray, rng: np.random.Generator) -
     return np.array(list(order), dtype=int)
 
 
+def _neighbours(rows: np.ndarray, k: int, tried: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Up to NEIGHBOURS untried candidates within one lattice step and one angle step of candidate k."""
+    dist = np.hypot(rows[:, 0] - rows[k, 0], rows[:, 1] - rows[k, 1])
+    turn = np.abs((rows[:, 2] - rows[k, 2] + np.pi / 2) % np.pi - np.pi / 2)
+    near = np.flatnonzero((dist <= NEIGHBOUR_PX) & (turn <= NEIGHBOUR_RAD) & ~tried)
+    return rng.permutation(near)[:NEIGHBOURS]
+
+
 def _scene(index: int, seed: int):
     """(world, object, placement, frame, noisy depth, rng) of image `index`: the recipe of the module
     docstring, shared by the generation and by `TrialJudge`."""
@@ -160,15 +173,23 @@ def _render_one(job: tuple[int, int, str]) -> dict:
     except BadInputError as exc:
         return {**record, "skipped": str(exc)}
     positives, negatives = [], []
-    for k in _trial_order(rows, obj.mask, rng):
+    queue, tried, trials = deque(_trial_order(rows, obj.mask, rng)), np.zeros(len(rows), bool), 0
+    while queue and trials < MAX_TRIALS:
+        k = int(queue.popleft())
+        if tried[k]:
+            continue
+        tried[k], trials = True, trials + 1
         grasp = _grasp_of(rows[k], frame.depth, frame.intrinsics, frame.camera_pose)
         if grasp is None:
             continue
-        bucket = positives if world.trial(spec, placement, grasp) else negatives
-        if len(bucket) < MAX_PER_LABEL:
+        success = world.trial(spec, placement, grasp)
+        bucket, cap = (positives, MAX_POSITIVES) if success else (negatives, MAX_NEGATIVES)
+        if len(bucket) < cap:
             bucket.append(GraspRectangle.from_center(*rows[k]))
-        if len(positives) >= MAX_PER_LABEL and len(negatives) >= MAX_PER_LABEL:
+        if len(positives) >= MAX_POSITIVES and len(negatives) >= MAX_NEGATIVES:
             break
+        if success:
+            queue.extendleft(_neighbours(rows, k, tried, rng)[::-1])
     if not positives:
         return {**record, "skipped": "no grasp trial succeeded"}
     root, n = Path(out), f"{index:04d}"
@@ -179,7 +200,7 @@ def _render_one(job: tuple[int, int, str]) -> dict:
     atomic_write_bytes(
         root / f"pcd{n}r.png", encode_png(np.ascontiguousarray(frame.rgb[..., ::-1]))
     )  # last: marks done
-    return {**record, "positives": len(positives), "negatives": len(negatives)}
+    return {**record, "positives": len(positives), "negatives": len(negatives), "trials": trials}
 
 
 def generate(

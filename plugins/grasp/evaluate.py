@@ -183,8 +183,7 @@ def fit_network(train: Cases, val: Cases, hidden, variant: Variant, iterations: 
 
 # -- folds ----------------------------------------------------------------------------------------------
 def _subset(cases: Cases, images: set[int]) -> Cases:
-    keep = np.isin(cases.image_of_case, list(images))
-    return Cases(cases.values[keep], cases.masks[keep], cases.psi[keep], cases.labels[keep], cases.image_of_case[keep])
+    return cases.take(np.isin(cases.image_of_case, list(images)))
 
 
 def _detect_metrics(rect: GraspRectangle, truths: list[GraspRectangle]) -> tuple[bool, bool]:
@@ -275,8 +274,8 @@ def _fold(index, cases, split, fold_of, fold, folds, iterations, seed, max_image
         return None
     rng = np.random.default_rng([seed, fold])
     val_images = set(rng.choice(train_images, max(1, len(train_images) // 10), replace=False).tolist())
-    train = _subset(cases, set(train_images) - val_images)
-    val, test = _subset(cases, val_images), _subset(cases, set(test_images))
+    train = _subset(cases, set(train_images) - val_images).capped(seed=seed)
+    val, test = _subset(cases, val_images).capped(seed=seed), _subset(cases, set(test_images))
     if len(set(train.labels)) < 2 or len(val.labels) == 0 or len(test.labels) == 0:
         return None
     log(f"{split}-wise fold {fold + 1}/{folds}: {len(train.labels)} train, {len(val.labels)} validation, "

@@ -4,6 +4,11 @@ Every labelled rectangle of the training images gives one case: its 7-channel ma
 2.4) and its label. The input scaler is fit on them, then the small (50-unit) and the large (200-unit)
 networks are pre-trained and fine-tuned separately with the same recipe (sec. 2.3). The pair is saved
 as safetensors with a JSON card (config, data fingerprint, metrics, command).
+
+Training sees at most TRAIN_PER_LABEL rectangles of each label per image (a seeded random choice):
+this project's data labels the graspable regions densely (up to 24 positives per image) for the
+rectangle metric, and full-batch L-BFGS cost grows with the cases, so the cap keeps training at the
+cost of a Cornell-sized set. Evaluation counts every labelled rectangle.
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ from dlrobo_grasp.network import GraspNetwork, NetworkConfig, finetune, pretrain
 
 FOCAL_PX = 580.0  # a Kinect's (57 deg over 640 px), used for the normals' scale on Cornell images
 SMALL, LARGE = (50, 50), (200, 200)
+TRAIN_PER_LABEL = 8
 
 
 @dataclass
@@ -36,6 +42,22 @@ class Cases:
     image_of_case: np.ndarray  # (M,) index into the CornellIndex
     skipped_nan: int = 0
     skipped_images: int = 0
+
+    def take(self, keep: np.ndarray) -> Cases:
+        """The cases selected by a boolean mask or index array."""
+        return Cases(self.values[keep], self.masks[keep], self.psi[keep], self.labels[keep], self.image_of_case[keep])
+
+    def capped(self, per_label: int = TRAIN_PER_LABEL, seed: int = 0) -> Cases:
+        """At most `per_label` cases of each label from each image, chosen at random (seeded)."""
+        order = np.random.default_rng(seed).permutation(len(self.labels))
+        seen: dict[tuple[int, int], int] = {}
+        keep = []
+        for k in order:
+            group = (int(self.image_of_case[k]), int(self.labels[k]))
+            if seen.get(group, 0) < per_label:
+                seen[group] = seen.get(group, 0) + 1
+                keep.append(k)
+        return self.take(np.sort(np.array(keep, dtype=int)))
 
 
 def read_image(image: cornell.CornellImage):

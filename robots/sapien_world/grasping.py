@@ -72,7 +72,7 @@ def _add_collision(builder, part: Part, pose: sapien.Pose, material, density: fl
 
 
 class GraspWorld:
-    """One render scene and one physics scene, reused for every image and trial of a process."""
+    """One render scene, reused for every image of a process, and a fresh physics scene per grasp trial."""
 
     def __init__(self, seed: int = 0) -> None:
         self.render_scene = new_scene()
@@ -86,10 +86,6 @@ class GraspWorld:
         pose = look_at(np.array([-0.28, 0.0, 0.52]), np.array([0.0, 0.0, 0.0]))
         self.camera = KinectCamera(self.render_scene, pose, name="kinect")
         self._meshes = tempfile.TemporaryDirectory(prefix="dlrobo-objects-")
-        self.physics = sapien.Scene()
-        self.physics.set_timestep(1 / 500)
-        self.physics.add_ground(0.0)
-        self._build_gripper()
 
     # -- rendering ----------------------------------------------------------------------------------
     def _mesh_file(self, spec: ObjectSpec) -> Path:
@@ -122,7 +118,13 @@ class GraspWorld:
         return frame, kinect_noise(frame.depth, on_object, spec, rng, frame.intrinsics.fx)
 
     # -- physics ----------------------------------------------------------------------------------------
-    def _build_gripper(self) -> None:
+    def _new_physics(self) -> None:
+        """A fresh physics scene (ground and gripper) for each trial: PhysX keeps state across steps and
+        removed bodies (contact caches, solver order), so a reused scene makes a trial's outcome depend on
+        the trials before it; a fresh one makes every trial a function of its grasp alone."""
+        self.physics = sapien.Scene()
+        self.physics.set_timestep(1 / 500)
+        self.physics.add_ground(0.0)
         ab = self.physics.create_articulation_builder()
         base = ab.create_link_builder()
 
@@ -153,6 +155,7 @@ class GraspWorld:
             j.set_drive_properties(1e3, 1e2)
 
     def trial(self, spec: ObjectSpec, placement: Placement, grasp: TopDownGrasp) -> bool:
+        self._new_physics()
         b = self.physics.create_actor_builder()
         material = sapien.physx.PhysxMaterial(0.9, 0.7, 0.0)
         for part in spec.parts:
@@ -174,7 +177,7 @@ class GraspWorld:
                 self.physics.step()
             return float(obj.get_pose().p[2]) - start_z > 0.15
         finally:
-            self.physics.remove_entity(obj)
+            self.physics = None  # the trial's scene goes with it
 
     def _ramp(self, target: np.ndarray, idx: list[int], to: float, steps: int) -> None:
         start = target[idx].copy()
