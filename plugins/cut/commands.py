@@ -48,8 +48,7 @@ def _prepared(data: Path, seed: int):
 def train(data: Path, out: Path, iterations: int, seed: int) -> Path:
     import torch  # noqa: PLC0415
 
-    from dlrobo_cut.evaluate import absolute, errors_mm  # noqa: PLC0415
-    from dlrobo_cut.training import save_model, train_deepmpc  # noqa: PLC0415
+    from dlrobo_cut.training import absolute, errors_mm, save_model, train_deepmpc  # noqa: PLC0415
 
     start = time.perf_counter()
     prepared, cutset = _prepared(data, seed)
