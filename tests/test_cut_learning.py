@@ -171,6 +171,11 @@ def test_phases_lower_their_objectives_and_training_resumes_after_a_kill(cuts_ti
     again, _, _ = train_deepmpc(data, tmp_path / "w", (20, 20, 20), log=logs.append)
     assert any("phase 1: resumed" in m for m in logs) and any("phase 2: resumed" in m for m in logs)
     assert all(torch.equal(a, b) for a, b in zip(model.state_dict().values(), again.state_dict().values(), strict=True))
+    # other settings for phase 3 only: phases 1-2 are read back, phase 3 is trained again
+    logs.clear()
+    train_deepmpc(data, tmp_path / "w", (20, 20, 40), log=logs.append)
+    assert any("phase 2: resumed" in m for m in logs)
+    assert any("phase 3:" in m and "other settings" in m for m in logs)
     (tmp_path / "w" / "phase1.safetensors").write_bytes(b"garbage")
     with pytest.raises(BadInputError, match="corrupt"):
         train_deepmpc(data, tmp_path / "w", (20, 20, 20), log=logs.append)

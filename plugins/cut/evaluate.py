@@ -20,10 +20,9 @@ from dlrobo_cut.model import DeepMPC, RecurrentDeep, SimpleDeep, lbfgs, weight_d
 from dlrobo_cut.training import (
     DECAY,
     Prepared,
-    _load_state,
-    _save_state,
     absolute,
     errors_mm,
+    resume_or_train,
     train_deepmpc,
     train_rollout,
 )
@@ -53,21 +52,19 @@ def _timed(predict_one: Callable[[int], object], count: int) -> float:
     return float(np.median(times) * 1000.0)
 
 
-def _torch_model(name: str, make, train_fn, work: Path, log) -> tuple[torch.nn.Module, dict]:
+def _torch_model(name: str, make, train_fn, work: Path, key: dict, log) -> tuple[torch.nn.Module, dict]:
     """The model trained by `train_fn`, or read back from its checkpoint; with the fit's metrics."""
     model = make()
-    ckpt = work / f"{name}.safetensors"
-    if ckpt.exists():
-        result = _load_state(ckpt, model)
-        log(f"{name}: resumed from {ckpt}")
-    else:
+
+    def fit():
         log(f"{name}: training")
-        result = train_fn(model)
-        _save_state(ckpt, model, result)
+        return train_fn(model)
+
+    result = resume_or_train(work / f"{name}.safetensors", model, key, fit, log, name)
     return model.eval(), result
 
 
-def run(data: Prepared, work: Path, iterations: int = 200, seed: int = 0, log=print) -> dict:
+def run(data: Prepared, work: Path, iterations: int = 600, seed: int = 0, log=print) -> dict:
     work = Path(work)
     work.mkdir(parents=True, exist_ok=True)
     test, val = data.test, data.val
@@ -129,15 +126,16 @@ def run(data: Prepared, work: Path, iterations: int = 200, seed: int = 0, log=pr
         return {"iterations": fit.iterations, "objective": fit.train_loss}
 
     torch.manual_seed(seed)
-    deep("Simple deep", _torch_model("simple_deep", SimpleDeep, one_step, work, log)[0])
+    key = {"data": data.fingerprint, "seed": seed, "iterations": iterations}
+    deep("Simple deep", _torch_model("simple_deep", SimpleDeep, one_step, work, key, log)[0])
     trained, nonrecurrent, phases = train_deepmpc(data, work / "deepmpc", (iterations,) * 3, seed, log)
     deep("DeepMPC, non-recurrent", nonrecurrent.eval())
     rollout_fit = lambda m: train_rollout(m, data, iterations, log)  # noqa: E731
     torch.manual_seed(seed + 1)
-    recurrent, recurrent_fit = _torch_model("recurrent_deep", RecurrentDeep, rollout_fit, work, log)
+    recurrent, recurrent_fit = _torch_model("recurrent_deep", RecurrentDeep, rollout_fit, work, key, log)
     deep("Recurrent deep", recurrent)
     torch.manual_seed(seed + 2)
-    random_init, random_fit = _torch_model("deepmpc_random_init", DeepMPC, rollout_fit, work, log)
+    random_init, random_fit = _torch_model("deepmpc_random_init", DeepMPC, rollout_fit, work, key, log)
     deep("DeepMPC, random init", random_init)
     deep("DeepMPC", trained.eval())
     curves = {"DeepMPC": phases["phase3"], "Recurrent deep": recurrent_fit, "DeepMPC, random init": random_fit}

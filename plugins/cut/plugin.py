@@ -58,7 +58,7 @@ class CutTask(Task):
         def train(
             data: Annotated[Path, typer.Argument(help="Directory of recorded cuts.")],
             out: Annotated[Path, typer.Argument(help="Model path (.safetensors + .json card; .ckpt/ checkpoints).")],
-            iterations: Annotated[int, typer.Option(help="L-BFGS iterations per phase.")] = 200,
+            iterations: Annotated[int, typer.Option(help="L-BFGS iterations per phase.")] = 600,
             seed: Annotated[int, typer.Option(help="Seed of the split and the initial weights.")] = 0,
         ) -> None:
             """Three-phase learning of the DeepMPC dynamics model (resumes from its checkpoints)."""
@@ -74,7 +74,7 @@ class CutTask(Task):
             ),
             results: Annotated[Path, typer.Option(help="Where the tables and figure go.")] = Path("docs/results"),
             json_out: Annotated[Path | None, typer.Option("--json", help="Also write the table as JSON here.")] = None,
-            iterations: Annotated[int, typer.Option(help="L-BFGS iterations per deep model and phase.")] = 200,
+            iterations: Annotated[int, typer.Option(help="L-BFGS iterations per deep model and phase.")] = 600,
             seed: Annotated[int, typer.Option(help="Seed of the split and the initial weights.")] = 0,
         ) -> None:
             """Prediction error against horizon for every model (Fig. 3.7, Table 3.1)."""

@@ -121,16 +121,35 @@ def _save_state(path: Path, model: torch.nn.Module, extra: dict | None = None) -
     atomic_write_bytes(path, save(tensors, metadata={"extra": json.dumps(extra or {})}))
 
 
-def _load_state(path: Path, model: torch.nn.Module) -> dict:
+def _load_state(path: Path, model: torch.nn.Module, key: dict | None = None) -> dict | None:
+    """The metadata saved with a checkpoint, its weights loaded into `model`; with `key`, None (and the
+    model untouched) when the checkpoint was trained with other settings (its extra's "key")."""
     from safetensors import safe_open  # noqa: PLC0415
     from safetensors.torch import load  # noqa: PLC0415
 
     try:
-        model.load_state_dict(load(path.read_bytes()))
         with safe_open(str(path), "pt") as fh:
-            return json.loads((fh.metadata() or {}).get("extra", "{}"))
+            extra = json.loads((fh.metadata() or {}).get("extra", "{}"))
+        if key is not None and extra.get("key") != key:
+            return None
+        model.load_state_dict(load(path.read_bytes()))
+        return extra
     except Exception as exc:  # corrupt or incompatible checkpoint
         raise BadInputError(f"checkpoint {path} is corrupt or incompatible: {exc}") from None
+
+
+def resume_or_train(ckpt: Path, model: torch.nn.Module, key: dict, train: Callable[[], dict], log, name: str) -> dict:
+    """Read `model` back from `ckpt` when it was trained with these settings (`key`: data fingerprint,
+    iterations, seed); else train it and write the checkpoint atomically. Returns the fit's metrics."""
+    if ckpt.exists():
+        done = _load_state(ckpt, model, key)
+        if done is not None:
+            log(f"{name}: resumed from {ckpt}")
+            return done
+        log(f"{name}: {ckpt} was trained with other settings; training again")
+    result = {**train(), "key": key}
+    _save_state(ckpt, model, result)
+    return result
 
 
 def train_rollout(model: torch.nn.Module, data: Prepared, iterations: int, log: Callable[[str], None]) -> dict:
@@ -197,15 +216,15 @@ def train_deepmpc(
 
     names = {1: "unsupervised TRU pre-training", 2: "one-step prediction", 3: "warm-latent recurrent training"}
     for phase in (1, 2, 3):
-        ckpt = work / f"phase{phase}.safetensors"
-        if ckpt.exists():
-            metrics[f"phase{phase}"] = _load_state(ckpt, model)
-            log(f"phase {phase}: resumed from {ckpt}")
-        else:
+        # a phase's key names every phase up to it, so changing phase 1 retrains all three
+        key = {"data": data.fingerprint, "seed": seed, "iterations": list(iterations[:phase])}
+
+        def fit(phase=phase):
             log(f"phase {phase}: {names[phase]}")
-            result = pretrain(phase) if phase < 3 else train_rollout(model, data, iterations[2], log)
-            _save_state(ckpt, model, result)
-            metrics[f"phase{phase}"] = result
+            return pretrain(phase) if phase < 3 else train_rollout(model, data, iterations[2], log)
+
+        metrics[f"phase{phase}"] = resume_or_train(work / f"phase{phase}.safetensors", model, key, fit, log,
+                                                   f"phase {phase}")  # fmt: skip
         if phase == 2:
             nonrecurrent = _clone(model, recurrent=False)
     return model, nonrecurrent, metrics
