@@ -8,8 +8,7 @@ MAX_TRIALS of them (see `_trial_order`) are executed as simulated grasp trials, 
 rectangle's opening, until MAX_POSITIVES positives and MAX_NEGATIVES negatives are found. After each
 success, up to NEIGHBOURS untried lattice neighbours of it (one position step, one angle step) are tried
 next, as a person labelling Cornell marks several rectangles around a good grasp; so the labels cover
-the graspable regions densely. An image without any positive is
-skipped (counted in the manifest).
+the graspable regions densely. An image without any positive is skipped (counted in the manifest).
 Output: pcdNNNNr.png, pcdNNNN.txt (camera-frame points, mm), pcdNNNNcpos/cneg.txt, pcdb_NNNN.png,
 backgroundMapping.txt, z.txt and manifest.json; resumable through records.jsonl.
 """
