@@ -2,11 +2,15 @@
 
 Protocol. Images carry the dataset's 80/20 train/test split. Every fourth training image of each class
 is held out for validation; the feature scaler and the 32 models (4 classes x {one band, three bands}
-x cardinalities 110, 8, 5, 3) are fit on the rest. BP's smoothing eps and label threshold are chosen on
-the validation images (mean F2 over classes, which weighs recall over precision as the thesis asks of
-obstacle avoidance; float BP as the chip computes it; spatially varying cardinality-110 models); then
-the spike tuning of sec. 4.4.5 searches the neighbour weight, decay and run length for the fewest
-spikes per frame whose validation F2 on the chip stays within 0.005 of the untuned setting's. Table rows are
+x cardinalities 110, 8, 5, 3) are fit on the rest. BP's smoothing eps is chosen on the validation images
+(mean F2 over classes, which weighs recall over precision as the thesis asks of obstacle avoidance; float
+BP as the chip computes it; spatially varying cardinality-110 models). The label threshold is then
+calibrated on the chip's own read-out (the validation F2 of spiking BP): reset-to-zero neurons fed by
+psi spikes of almost a threshold each lose part of every surplus, so mid-range mu rates on the chip run
+below the float BP's and a threshold chosen on the float BP would cost recall. The spike tuning of sec.
+4.4.5 searches the neighbour weight, decay and run length (each with its own calibrated threshold) for
+the fewest spikes per frame whose validation F2 on the chip stays within 0.005 of the untuned setting's.
+Table rows are
 computed on the test images only, region by region (8x8 pixel cells, labelled obstacle when at least
 half their pixels are); the "Full MRF" rows run the spiking network on the neurochip backend.
 """
@@ -31,7 +35,7 @@ from dlrobo_avoid.model import FeatureScaler, ObstacleModel, fit_model
 CARDINALITIES = (110, 8, 5, 3)
 BAND_CHOICES = (1, 3)
 EPSILONS = (0.05, 0.1, 0.2)
-THRESHOLDS = tuple(np.round(np.arange(0.3, 0.951, 0.05), 2))
+THRESHOLDS = tuple(np.round(np.arange(0.1, 0.951, 0.05), 2))
 TUNING_GRID = {
     "neighbour_weight": (0.1, 0.15, 0.2),
     "decay": (0.05, 0.075, 0.1),
@@ -175,8 +179,9 @@ def train_bundle(frames: Frames, backend, progress: Progress | None = None) -> B
         models[(c, bands, k)] = fit_model(c, [scaled[i] for i in fit[c]], [frames.labels[i] for i in fit[c]], k, bands)
         if progress:
             progress("train", (n + 1) / len(jobs))
-    untuned = _choose_accuracy_settings(frames, scaled, models, val)
-    tuned = _tune_for_spikes(frames, scaled, models, val, untuned, backend, progress)
+    untuned, tuned = _tune_for_spikes(
+        frames, scaled, models, val, _choose_accuracy_settings(frames, scaled, models, val), backend, progress
+    )
     return Bundle(scaler, models, untuned, tuned)
 
 
@@ -206,34 +211,39 @@ def _choose_accuracy_settings(frames, scaled, models, val) -> BPSettings:
     return best[1]
 
 
-def _spiking_scores(frames, scaled, models, val, settings, backend) -> tuple[float, float]:
-    """(mean validation F2 over classes, mean spikes per frame) of spiking BP with `settings`."""
-    scores, spikes = [], []
+def _spiking_scores(frames, scaled, models, val, settings, backend) -> tuple[float, float, float]:
+    """(best mean validation F2 over classes, the read-out threshold giving it, mean spikes per frame) of
+    spiking BP with `settings`."""
+    values: dict[str, list[np.ndarray]] = {}
+    spikes = []
     for c in CLASSES:
-        if not val[c]:
-            continue
-        preds = []
         for i in val[c]:
             rates, run, _ = spiking_bp(backend, [models[(c, 3, 110)]], scaled[i], settings)
-            preds.append((rates[0] > settings.threshold).ravel())
+            values.setdefault(c, []).append(rates[0].ravel())
             spikes.append(run.neuron_spikes + run.axon_spikes)
-        scores.append(_fscore(np.concatenate(preds), np.concatenate([frames.labels[i].ravel() for i in val[c]])))
-    return float(np.mean(scores)), float(np.mean(spikes))
+    truth = {c: np.concatenate([frames.labels[i].ravel() for i in val[c]]) for c in values}
+    mu = {c: np.concatenate(v) for c, v in values.items()}
+    score, threshold = max(
+        (float(np.mean([_fscore(mu[c] > thr, truth[c]) for c in mu])), float(thr)) for thr in THRESHOLDS
+    )
+    return score, threshold, float(np.mean(spikes))
 
 
-def _tune_for_spikes(frames, scaled, models, val, untuned, backend, progress) -> BPSettings:
-    """Sec. 4.4.5: fewest spikes per frame at (nearly) the untuned setting's validation F2."""
-    base_score, _ = _spiking_scores(frames, scaled, models, val, untuned, backend)
+def _tune_for_spikes(frames, scaled, models, val, untuned, backend, progress) -> tuple[BPSettings, BPSettings]:
+    """Sec. 4.4.5: fewest spikes per frame at (nearly) the untuned setting's validation F2. Returns the
+    untuned and the tuned settings, each with the read-out threshold calibrated on the chip."""
+    base_score, base_threshold, _ = _spiking_scores(frames, scaled, models, val, untuned, backend)
+    untuned = untuned.tuned(threshold=base_threshold)
     best = (np.inf, untuned)
     grid = list(product(*TUNING_GRID.values()))
     for n, values in enumerate(grid):
         candidate = untuned.tuned(**dict(zip(TUNING_GRID, values, strict=True)))
-        score, spikes = _spiking_scores(frames, scaled, models, val, candidate, backend)
+        score, threshold, spikes = _spiking_scores(frames, scaled, models, val, candidate, backend)
         if score >= base_score - 0.005 and spikes < best[0]:
-            best = (spikes, candidate)
+            best = (spikes, candidate.tuned(threshold=threshold))
         if progress:
             progress("tune", (n + 1) / len(grid))
-    return best[1]
+    return untuned, best[1]
 
 
 # -- evaluation ----------------------------------------------------------------------------------------------
@@ -244,6 +254,7 @@ class Evaluation:
     energy: dict  # spikes and energy per frame, tuned and untuned
     agreement: dict  # fraction of test regions where spiking BP agrees with each float BP
     counts: dict
+    calibrated_local: dict = field(default_factory=dict)  # local classifier at a validation-chosen threshold
 
 
 def _row(model, sv, k, per_class) -> dict:
@@ -263,7 +274,7 @@ def _row(model, sv, k, per_class) -> dict:
 def evaluate(frames: Frames, bundle: Bundle, chip_for: Callable[[int], object], progress: Progress | None = None):
     """All rows of Table 4.1 on the test images; `chip_for(k)` gives a connected chip of cardinality k."""
     scaled = bundle.scaler(frames.features)
-    fit, _ = validation_split(frames)
+    fit, val = validation_split(frames)
     test = {c: frames.where(c, "test") for c in CLASSES}
     if not all(test.values()):
         raise BadInputError("every class needs test images; generate a larger dataset")
@@ -312,7 +323,32 @@ def evaluate(frames: Frames, bundle: Bundle, chip_for: Callable[[int], object], 
     energy = _energy(bundle, scaled, test, chip_for)
     counts = {"test_images": {c: len(test[c]) for c in CLASSES}, "skipped_images": frames.skipped}
     agreement = {"chip_reference_bp": agree / max(total, 1), "eq_4_12": agree_exact / max(total, 1)}
-    return Evaluation(rows, occupancy, energy, agreement, counts)
+    return Evaluation(rows, occupancy, energy, agreement, counts, _calibrated_local(frames, scaled, bundle, val, test))
+
+
+def _calibrated_local(frames, scaled, bundle: Bundle, val, test) -> dict:
+    """The local classifier (spatially varying, cardinality 110) with its probability threshold chosen by
+    validation F2 like the MRF's read-out: separates what BP adds from what a lower threshold adds."""
+
+    def probabilities(split):
+        return {
+            c: np.concatenate([1 / (1 + np.exp(-bundle.model(c, 3, 110).logits(scaled[i]).ravel())) for i in split[c]])
+            for c in CLASSES
+            if split[c]
+        }
+
+    def truth(split):
+        return {c: np.concatenate([frames.labels[i].ravel() for i in split[c]]) for c in CLASSES if split[c]}
+
+    pv, tv = probabilities(val), truth(val)
+    _, threshold = max((float(np.mean([_fscore(pv[c] > t, tv[c]) for c in pv])), float(t)) for t in THRESHOLDS)
+    pt, tt = probabilities(test), truth(test)
+    per_class = {c: precision_recall(pt[c] > threshold, tt[c]) for c in pt}
+    return {
+        "threshold": threshold,
+        "precision": float(np.mean([p for p, _ in per_class.values()])),
+        "recall": float(np.mean([r for _, r in per_class.values()])),
+    }
 
 
 def _energy(bundle: Bundle, scaled, test, chip_for) -> dict:

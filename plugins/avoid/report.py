@@ -58,6 +58,7 @@ def markdown(ev, meta: dict) -> str:
         f"on {ev.agreement['chip_reference_bp']:.1%} of test regions, and with eq. 4.12 exactly (saturation at 1) "
         f"on {ev.agreement['eq_4_12']:.1%}.",
         "",
+        *_calibrated_lines(ev),
         f"Test images per class: {ev.counts['test_images']}; unreadable images skipped: {ev.counts['skipped_images']}.",
         "",
         "Pictures: `avoid-classification.png` (Fig. 4.6-like occupancy precision-recall, local vs MRF),",
@@ -66,6 +67,19 @@ def markdown(ev, meta: dict) -> str:
         f"Command: `{meta.get('command', 'dlrobo avoid eval')}`",
     ]
     return "\n".join(lines) + "\n"
+
+
+def _calibrated_lines(ev) -> list[str]:
+    c = ev.calibrated_local
+    if not c:
+        return []
+    return [
+        "Same operating-point rule for both (not a thesis row): the local classifier (spatially varying, "
+        f"cardinality 110) with its probability threshold chosen by validation F2 ({c['threshold']:.2f}) gives "
+        f"precision {c['precision']:.3f} / recall {c['recall']:.3f}; the full MRF's read-out threshold is chosen "
+        "the same way on the chip.",
+        "",
+    ]
 
 
 def write(ev, out_dir: Path, meta: dict, json_path: Path | None = None) -> list[Path]:
@@ -89,6 +103,7 @@ def write(ev, out_dir: Path, meta: dict, json_path: Path | None = None) -> list[
         "energy": ev.energy,
         "spiking_float_agreement": ev.agreement,
         "counts": ev.counts,
+        "calibrated_local": ev.calibrated_local,
         **meta,
     }
     paths = [
