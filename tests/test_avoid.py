@@ -177,3 +177,29 @@ def test_bp_network_exports_to_nir_and_runs_the_same(tmp_path):
     a = run_network(bp.network, bp.axon_rates, 30)
     b = run_network(back, bp.axon_rates, 30)
     assert a.spike_counts.tolist() == b.spike_counts.tolist() and a.neuron_spikes > 0
+
+
+def test_the_mrf_read_out_threshold_is_calibrated_on_the_chip():
+    from types import SimpleNamespace
+
+    from dlrobo_avoid.experiment import THRESHOLDS, _fscore, _spiking_scores
+
+    rng = np.random.default_rng(4)
+    model = _model(rng)
+    ramp = np.linspace(0, 1, 8)[None, :, None]
+    scaled = [np.clip(rng.random((6, 8, N_FEATURES)) * 0.5 + ramp * 0.6, 0, 1).astype(np.float32) for _ in range(2)]
+    truth = [model.logits(s) > 0.5 for s in scaled]
+    frames = SimpleNamespace(labels=truth)
+    val = {"trees": [0, 1], "buildings": [], "poles": [], "fences": []}
+    settings = BPSettings(epsilon=0.1)
+    with NeurochipBackend() as chip:
+        score, threshold, spikes = _spiking_scores(frames, scaled, {("trees", 3, 110): model}, val, settings, chip)
+        chip_values = np.concatenate([spiking_bp(chip, [model], s, settings)[0][0].ravel() for s in scaled])
+    gt = np.concatenate([t.ravel() for t in truth])
+    f2 = {t: _fscore(chip_values > t, gt) for t in THRESHOLDS}
+    assert threshold in f2 and score == pytest.approx(f2[threshold]) and score >= max(f2.values()) - 1e-12
+    assert spikes > 0
+    # why the chip needs its own threshold: mid-range beliefs read lower there than in the float BP
+    reference = np.concatenate([chip_reference_bp(model.logits(s), settings).ravel() for s in scaled])
+    mid = (reference > 0.2) & (reference < 0.9)
+    assert mid.sum() >= 5 and chip_values[mid].mean() < reference[mid].mean()
