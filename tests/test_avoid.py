@@ -203,3 +203,19 @@ def test_the_mrf_read_out_threshold_is_calibrated_on_the_chip():
     reference = np.concatenate([chip_reference_bp(model.logits(s), settings).ravel() for s in scaled])
     mid = (reference > 0.2) & (reference < 0.9)
     assert mid.sum() >= 5 and chip_values[mid].mean() < reference[mid].mean()
+
+
+def test_paired_bootstrap_of_the_mrf_gain():
+    from dlrobo_avoid.experiment import bootstrap_gain
+
+    same = {"trees": [(5, 10, 10)] * 4, "poles": [(1, 2, 4)] * 3}  # every resample gives the same figures
+    better = {"trees": [(8, 10, 10)] * 4, "poles": [(2, 2, 4)] * 3}
+    b = bootstrap_gain(same, better, resamples=200)
+    assert b["local"]["precision_ci95"] == pytest.approx([0.5, 0.5]) and b["local"]["recall_ci95"] == pytest.approx(
+        [0.375] * 2
+    )
+    assert b["mrf - local"]["precision_ci95"] == pytest.approx([0.4, 0.4])  # (0.8 - 0.5 + 1.0 - 0.5) / 2
+    assert b["mrf - local"]["recall_ci95"] == pytest.approx([0.275, 0.275])  # (0.3 + 0.25) / 2
+    varied = {"trees": [(0, 5, 5), (5, 5, 5)]}
+    low, high = bootstrap_gain(varied, varied, resamples=500)["local"]["recall_ci95"]
+    assert low < 0.5 < high and bootstrap_gain(varied, varied)["mrf - local"]["recall_ci95"] == [0.0, 0.0]

@@ -255,6 +255,7 @@ class Evaluation:
     agreement: dict  # fraction of test regions where spiking BP agrees with each float BP
     counts: dict
     calibrated_local: dict = field(default_factory=dict)  # local classifier at a validation-chosen threshold
+    bootstrap: dict = field(default_factory=dict)  # 95% intervals of local vs MRF over resampled test images
 
 
 def _row(model, sv, k, per_class) -> dict:
@@ -323,7 +324,52 @@ def evaluate(frames: Frames, bundle: Bundle, chip_for: Callable[[int], object], 
     energy = _energy(bundle, scaled, test, chip_for)
     counts = {"test_images": {c: len(test[c]) for c in CLASSES}, "skipped_images": frames.skipped}
     agreement = {"chip_reference_bp": agree / max(total, 1), "eq_4_12": agree_exact / max(total, 1)}
-    return Evaluation(rows, occupancy, energy, agreement, counts, _calibrated_local(frames, scaled, bundle, val, test))
+    counts_of = {
+        kind: {c: [_counts(keep[(kind, c, i)], frames.labels[i]) for i in test[c]] for c in CLASSES}
+        for kind in ("local", "mrf")
+    }
+    return Evaluation(
+        rows,
+        occupancy,
+        energy,
+        agreement,
+        counts,
+        _calibrated_local(frames, scaled, bundle, val, test),
+        bootstrap_gain(counts_of["local"], counts_of["mrf"]),
+    )
+
+
+def _counts(pred: np.ndarray, gt: np.ndarray) -> tuple[int, int, int]:
+    """(true positives, predicted positives, actual positives) of one image's regions."""
+    return int(np.sum(pred & gt)), int(pred.sum()), int(gt.sum())
+
+
+def bootstrap_gain(local: dict, mrf: dict, resamples: int = 2000, seed: int = 0) -> dict:
+    """95% percentile intervals of the class-averaged precision and recall of the local classifier, the
+    MRF and their difference (MRF - local), resampling each class's test images with replacement (the
+    same images for both: a paired bootstrap). `local`, `mrf`: per class, per image `_counts`."""
+    rng = np.random.default_rng(seed)
+    arrays = {
+        k: {c: np.asarray(v, np.float64).reshape(-1, 3) for c, v in d.items()}
+        for k, d in (("local", local), ("mrf", mrf))
+    }
+    draws = {k: np.zeros((resamples, 2)) for k in ("local", "mrf")}
+    for c in arrays["local"]:
+        n = len(arrays["local"][c])
+        picks = rng.integers(0, n, (resamples, n))
+        for k in draws:
+            tp, pred, gt = (arrays[k][c][picks, j].sum(1) for j in range(3))
+            draws[k][:, 0] += tp / np.maximum(pred, 1.0) / len(arrays["local"])
+            draws[k][:, 1] += tp / np.maximum(gt, 1.0) / len(arrays["local"])
+    draws["mrf - local"] = draws["mrf"] - draws["local"]
+
+    def interval(x):
+        return [float(v) for v in np.percentile(x, [2.5, 97.5])]
+
+    return {k: {"precision_ci95": interval(d[:, 0]), "recall_ci95": interval(d[:, 1])} for k, d in draws.items()} | {
+        "resamples": resamples,
+        "rows": "spatially varying, cardinality 110",
+    }
 
 
 def _calibrated_local(frames, scaled, bundle: Bundle, val, test) -> dict:

@@ -70,10 +70,25 @@ def markdown(ev, meta: dict) -> str:
 
 
 def _calibrated_lines(ev) -> list[str]:
-    c = ev.calibrated_local
+    c, b = ev.calibrated_local, ev.bootstrap
+    lines = []
+    if b:
+        lines += [
+            f"Uncertainty (paired bootstrap over the test images of each class, {b['resamples']} resamples; "
+            "spatially varying, cardinality 110), 95% intervals of the class averages:",
+            "",
+            "| | precision | recall |",
+            "|---|---|---|",
+            *(
+                f"| {k} | {b[k]['precision_ci95'][0]:.3f} .. {b[k]['precision_ci95'][1]:.3f} | "
+                f"{b[k]['recall_ci95'][0]:.3f} .. {b[k]['recall_ci95'][1]:.3f} |"
+                for k in ("local", "mrf", "mrf - local")
+            ),
+            "",
+        ]
     if not c:
-        return []
-    return [
+        return lines
+    return lines + [
         "Same operating-point rule for both (not a thesis row): the local classifier (spatially varying, "
         f"cardinality 110) with its probability threshold chosen by validation F2 ({c['threshold']:.2f}) gives "
         f"precision {c['precision']:.3f} / recall {c['recall']:.3f}; the full MRF's read-out threshold is chosen "
@@ -104,6 +119,7 @@ def write(ev, out_dir: Path, meta: dict, json_path: Path | None = None) -> list[
         "spiking_float_agreement": ev.agreement,
         "counts": ev.counts,
         "calibrated_local": ev.calibrated_local,
+        "bootstrap": ev.bootstrap,
         **meta,
     }
     paths = [
