@@ -10,9 +10,9 @@ psi spikes of almost a threshold each lose part of every surplus, so mid-range m
 below the float BP's and a threshold chosen on the float BP would cost recall. The spike tuning of sec.
 4.4.5 searches the neighbour weight, decay and run length (each with its own calibrated threshold) for
 the fewest spikes per frame whose validation F2 on the chip stays within 0.005 of the untuned setting's.
-Table rows are
-computed on the test images only, region by region (8x8 pixel cells, labelled obstacle when at least
-half their pixels are); the "Full MRF" rows run the spiking network on the neurochip backend.
+Table rows are computed on the test images only, region by region (8x8 pixel cells, labelled obstacle
+when at least half their pixels are); the "Full MRF" rows run the spiking network on the neurochip
+backend.
 """
 
 from __future__ import annotations
@@ -186,8 +186,8 @@ def train_bundle(frames: Frames, backend, progress: Progress | None = None) -> B
 
 
 def _choose_accuracy_settings(frames, scaled, models, val) -> BPSettings:
-    """eps and threshold by mean validation F2 (float BP as the chip computes it, spatially varying,
-    cardinality 110)."""
+    """eps by mean validation F2 (float BP as the chip computes it, spatially varying, cardinality 110),
+    with the float BP's best threshold; `_tune_for_spikes` replaces that threshold by the chip's own."""
     best = (-1.0, BPSettings())
     for eps in EPSILONS:
         settings = BPSettings(epsilon=eps)
