@@ -73,6 +73,7 @@ def run(data: Prepared, work: Path, iterations: int = 600, seed: int = 0, log=pr
     y_pairs = x_next.numpy().astype(np.float64)
     tv, tu = test.v.numpy().astype(np.float64), test.u.numpy().astype(np.float64)
     rows: dict[str, dict] = {}
+    setting = np.array([data.split[2][o].setting for o in test.owner])  # how each test window was recorded
 
     def score(name: str, predicted: np.ndarray, ms: float) -> None:
         err = errors_mm(predicted, test)
@@ -84,6 +85,7 @@ def run(data: Prepared, work: Path, iterations: int = 600, seed: int = 0, log=pr
             "ci95_high_mm": float(np.percentile(final, 97.5)),
             "predict_ms": ms,
             "curve_mm": err.mean(0).round(4).tolist(),
+            "by_setting_mm": {str(s): float(final[setting == s].mean()) for s in np.unique(setting)},
         }
         log(f"{name}: {rows[name]['mean_mm']:.2f} mm at 0.5 s ({ms:.2f} ms per prediction)")
 
@@ -150,5 +152,8 @@ def run(data: Prepared, work: Path, iterations: int = 600, seed: int = 0, log=pr
         "test_cuts": len(data.split[2]),
         "train_cuts": len(data.split[0]),
         "val_cuts": len(data.split[1]),
+        "test_windows_by_setting": {
+            str(k): int(n) for k, n in zip(*np.unique(setting, return_counts=True), strict=True)
+        },
         "data_fingerprint": data.fingerprint,
     }

@@ -43,6 +43,7 @@ def markdown(table: dict) -> str:
         "lower (thesis 36%).",
         f"- Lowest upper bound of the 95% interval: {lowest_high['name']} ({lowest_high['ci95_high_mm']:.2f} mm).",
         "",
+        *_by_setting(table),
         f"Every deep model had {table.get('iterations', '?')} L-BFGS iterations (DeepMPC: per phase). The right",
         "panel of the figure shows the validation error during recurrent training: what pre-training buys",
         "at a given training budget.",
@@ -51,6 +52,24 @@ def markdown(table: dict) -> str:
         "",
     ]
     return "\n".join(lines)
+
+
+def _by_setting(table: dict) -> list[str]:
+    """Mean error at 0.5 s per recording setting (sec. 3.8's three): where the models differ."""
+    counts = table.get("test_windows_by_setting")
+    if not counts:
+        return []
+    settings = sorted(counts)
+    lines = [
+        "Mean error at 0.5 s (mm) by how the test cut was recorded (test windows in brackets):",
+        "",
+        "| model | " + " | ".join(f"{s} ({counts[s]})" for s in settings) + " |",
+        "|---|" + "---|" * len(settings),
+    ]
+    for row in table["rows"]:
+        by = row.get("by_setting_mm", {})
+        lines.append(f"| {row['name']} | " + " | ".join(f"{by.get(s, float('nan')):.2f}" for s in settings) + " |")
+    return [*lines, ""]
 
 
 def plot(table: dict) -> bytes:
