@@ -56,6 +56,10 @@ def test_eval_writes_every_row_of_table_3_1(app, cuts_tiny, tmp_path):
         assert {"name", "mean_mm", "ci95_low_mm", "ci95_high_mm", "predict_ms"} <= set(row)
         assert 0 <= row["ci95_low_mm"] <= row["mean_mm"] <= row["ci95_high_mm"] or not np.isfinite(row["mean_mm"])
         assert len(row["curve_mm"]) == 50
+        by, counts = row["by_setting_mm"], table["test_windows_by_setting"]
+        assert set(by) == set(counts) <= {"fixed", "tuned", "random"}
+        pooled = sum(by[s] * counts[s] for s in by) / sum(counts.values())  # the split must add up to the mean
+        assert pooled == pytest.approx(row["mean_mm"], rel=1e-6) or not np.isfinite(row["mean_mm"])
     assert (results / "cut-prediction.png").stat().st_size > 1000
     assert "| DeepMPC |" in (results / "cut-prediction.md").read_text()
     assert json.loads((tmp_path / "t.json").read_text())["rows"][0]["name"] == "Linear state-space"
