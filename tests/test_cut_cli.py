@@ -99,3 +99,21 @@ def test_corrupt_model_is_a_clear_error(app, tmp_path):
     bad.with_suffix(".json").write_text("{}")
     result = runner.invoke(app, ["cut", "predict", "--model", str(bad)])
     assert result.exit_code == 2 and "corrupt" in result.stderr
+
+
+def test_replay_example_drives_the_station_with_the_recorded_forces(cuts_tiny, tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "examples" / "cut_replay.py"
+    out = tmp_path / "replay.json"
+    done = subprocess.run([sys.executable, str(script), str(cuts_tiny), "--cuts", "3", "--json", str(out)],
+                          capture_output=True, text=True, timeout=600)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    settings = json.loads(out.read_text())["settings"]
+    assert settings and sum(s["cuts"] for s in settings.values()) >= 1
+    for s in settings.values():  # the same forces from the same state give the recorded trajectory back
+        assert s["matched_windows_fraction"] > 0 and s["oracle_error_at_0.5s_mm"] < 0.5
+    missing = subprocess.run([sys.executable, str(script), str(tmp_path / "none")], capture_output=True, text=True)
+    assert missing.returncode == 2 and "no cuts" in missing.stderr
