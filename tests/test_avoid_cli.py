@@ -88,6 +88,8 @@ def test_train_eval_and_bench_end_to_end_on_tiny_data(app, avoid_tiny, tmp_path)
     assert {(r["model"], r["spatially_varying"], r["cardinality"]) for r in doc["rows"][1:]} == {
         (m, sv, k) for m in ("local", "mrf") for sv in (False, True) for k in (110, 8, 5, 3)
     }
+    for setting in ("tuned", "untuned"):  # the spike tuning's accuracy is measured, not assumed
+        assert all(0.0 <= doc["energy"][setting][k] <= 1.0 for k in ("precision", "recall"))
     md = (out / "avoid-classification.md").read_text()
     assert "0.819" in md and "Full MRF, spatially varying model, cardinality 110" in md  # the thesis beside ours
     for png in ("avoid-classification.png", "avoid-bp-time.png"):

@@ -321,7 +321,7 @@ def evaluate(frames: Frames, bundle: Bundle, chip_for: Callable[[int], object], 
         }
         for c in CLASSES
     }
-    energy = _energy(bundle, scaled, test, chip_for)
+    energy = _energy(bundle, frames, scaled, test, chip_for)
     counts = {"test_images": {c: len(test[c]) for c in CLASSES}, "skipped_images": frames.skipped}
     agreement = {"chip_reference_bp": agree / max(total, 1), "eq_4_12": agree_exact / max(total, 1)}
     counts_of = {
@@ -397,19 +397,27 @@ def _calibrated_local(frames, scaled, bundle: Bundle, val, test) -> dict:
     }
 
 
-def _energy(bundle: Bundle, scaled, test, chip_for) -> dict:
+def _energy(bundle: Bundle, frames: Frames, scaled, test, chip_for) -> dict:
+    """Spikes, energy and the test accuracy (class-averaged precision and recall) of spiking BP per frame,
+    tuned and untuned (spatially varying, cardinality 110, one class model a frame)."""
     out = {}
     for name, settings in (("tuned", bundle.tuned), ("untuned", bundle.untuned)):
-        spikes, joules = [], []
+        spikes, joules, per_class = [], [], []
         for c in CLASSES:
             model = bundle.model(c, 3, max(CARDINALITIES))
+            preds = []
             for i in test[c]:
-                _, run, _ = spiking_bp(chip_for(max(CARDINALITIES)), [model], scaled[i], settings)
+                rates, run, _ = spiking_bp(chip_for(max(CARDINALITIES)), [model], scaled[i], settings)
+                preds.append((rates[0] > settings.threshold).ravel())
                 spikes.append(run.neuron_spikes + run.axon_spikes)
                 joules.append(run.energy_j)
+            truth = np.concatenate([frames.labels[i].ravel() for i in test[c]])
+            per_class.append(precision_recall(np.concatenate(preds), truth))
         out[name] = {
             "spikes_per_frame": float(np.mean(spikes)),
             "uj_per_frame": float(np.mean(joules) * 1e6),
+            "precision": float(np.mean([p for p, _ in per_class])),
+            "recall": float(np.mean([r for _, r in per_class])),
             "ticks": settings.ticks,
             "settings": asdict(settings),
         }

@@ -43,12 +43,13 @@ def markdown(ev, meta: dict) -> str:
         "",
         "## Spikes and energy per frame (spatially varying, cardinality 110, one class model, 45 pJ per spike)",
         "",
-        "| BP setting | ticks | spikes per frame | energy per frame (uJ) |",
-        "|---|---|---|---|",
+        "| BP setting | ticks | spikes per frame | energy per frame (uJ) | test precision | test recall |",
+        "|---|---|---|---|---|---|",
     ]
     for name in ("untuned", "tuned"):
         lines.append(
-            f"| {name} | {e[name]['ticks']} | {e[name]['spikes_per_frame']:.0f} | {e[name]['uj_per_frame']:.2f} |"
+            f"| {name} | {e[name]['ticks']} | {e[name]['spikes_per_frame']:.0f} | {e[name]['uj_per_frame']:.2f} | "
+            f"{e[name].get('precision', float('nan')):.3f} | {e[name].get('recall', float('nan')):.3f} |"
         )
     cut = 1 - e["tuned"]["spikes_per_frame"] / max(e["untuned"]["spikes_per_frame"], 1.0)
     lines += [
