@@ -49,7 +49,7 @@ def markdown(ev, meta: dict) -> str:
     for name in ("untuned", "tuned"):
         lines.append(
             f"| {name} | {e[name]['ticks']} | {e[name]['spikes_per_frame']:.0f} | {e[name]['uj_per_frame']:.2f} | "
-            f"{e[name].get('precision', float('nan')):.3f} | {e[name].get('recall', float('nan')):.3f} |"
+            f"{e[name]['precision']:.3f} | {e[name]['recall']:.3f} |"
         )
     cut = 1 - e["tuned"]["spikes_per_frame"] / max(e["untuned"]["spikes_per_frame"], 1.0)
     lines += [
@@ -59,7 +59,7 @@ def markdown(ev, meta: dict) -> str:
         f"on {ev.agreement['chip_reference_bp']:.1%} of test regions, and with eq. 4.12 exactly (saturation at 1) "
         f"on {ev.agreement['eq_4_12']:.1%}.",
         "",
-        *_calibrated_lines(ev),
+        *_comparison_lines(ev),
         f"Test images per class: {ev.counts['test_images']}; unreadable images skipped: {ev.counts['skipped_images']}.",
         "",
         "Pictures: `avoid-classification.png` (Fig. 4.6-like occupancy precision-recall, local vs MRF),",
@@ -70,7 +70,7 @@ def markdown(ev, meta: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _calibrated_lines(ev) -> list[str]:
+def _comparison_lines(ev) -> list[str]:
     c, b = ev.calibrated_local, ev.bootstrap
     lines = []
     if b:
