@@ -85,9 +85,10 @@ def main() -> int:
         }
         for setting, e in sorted(per_setting.items())
     }
-    print(json.dumps({"skipped_cuts": skipped, "settings": summary}, indent=1))
+    doc = {"skipped_cuts": skipped, "settings": summary}
+    print(json.dumps(doc, indent=1))
     if args.json:
-        atomic_write_json(args.json, {"skipped_cuts": skipped, "settings": summary})
+        atomic_write_json(args.json, doc)
     return 0
 
 

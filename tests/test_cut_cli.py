@@ -1,6 +1,9 @@
 """`dlrobo cut collect / train / eval / predict` end to end on tiny data."""
 
 import json
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -102,10 +105,6 @@ def test_corrupt_model_is_a_clear_error(app, tmp_path):
 
 
 def test_replay_example_drives_the_station_with_the_recorded_forces(cuts_tiny, tmp_path):
-    import subprocess
-    import sys
-    from pathlib import Path
-
     script = Path(__file__).resolve().parents[1] / "examples" / "cut_replay.py"
     out = tmp_path / "replay.json"
     done = subprocess.run([sys.executable, str(script), str(cuts_tiny), "--cuts", "3", "--json", str(out)],

@@ -67,8 +67,7 @@ def _by_setting(table: dict) -> list[str]:
         "|---|" + "---|" * len(settings),
     ]
     for row in table["rows"]:
-        by = row.get("by_setting_mm", {})
-        lines.append(f"| {row['name']} | " + " | ".join(f"{by.get(s, float('nan')):.2f}" for s in settings) + " |")
+        lines.append(f"| {row['name']} | " + " | ".join(f"{row['by_setting_mm'][s]:.2f}" for s in settings) + " |")
     return [*lines, ""]
 
 
