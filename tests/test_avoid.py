@@ -219,3 +219,26 @@ def test_paired_bootstrap_of_the_mrf_gain():
     varied = {"trees": [(0, 5, 5), (5, 5, 5)]}
     low, high = bootstrap_gain(varied, varied, resamples=500)["local"]["recall_ci95"]
     assert low < 0.5 < high and bootstrap_gain(varied, varied)["mrf - local"]["recall_ci95"] == [0.0, 0.0]
+
+
+def test_region_precision_recall_curves_and_matched_points():
+    from dlrobo_avoid.experiment import matched_operating_points, recall_at_precision, region_pr
+
+    truth = {"trees": np.array([1, 1, 0, 0], bool), "poles": np.array([1, 0], bool)}
+    scores = {"trees": np.array([0.9, 0.4, 0.6, 0.1]), "poles": np.array([0.7, 0.2])}
+    curve = region_pr(scores, truth)
+    at = dict(zip(curve["thresholds"], zip(curve["precision"], curve["recall"], strict=True), strict=True))
+    assert at[0.5] == pytest.approx((0.75, 0.75))  # trees: 1 of 2 predicted right, 1 of 2 found; poles: 1/1
+    assert at[0.3] == pytest.approx(((2 / 3 + 1) / 2, 1.0))
+    assert at[0.95] == pytest.approx((0.0, 0.0))  # nothing predicted: precision counts as 0
+    assert recall_at_precision(curve, 0.75) == pytest.approx(1.0)  # threshold 0.3 gives 0.83 / 1.0
+    assert recall_at_precision(curve, 0.84) == pytest.approx(0.75)  # 0.65: trees 1/1 of 1/2, poles 1/1
+    assert np.isnan(recall_at_precision(curve, 1.01))
+    rows = [
+        {"model": m, "spatially_varying": True, "cardinality": 110, "precision": p, "recall": r}
+        for m, p, r in (("local", 0.75, 0.75), ("mrf", (2 / 3 + 1) / 2, 1.0))
+    ] + [{"model": "local", "spatially_varying": False, "cardinality": 110, "precision": 0.0, "recall": 0.0}]
+    m = matched_operating_points({"local": curve, "mrf": curve}, rows)
+    assert m["mrf_recall_at_local_precision"] == pytest.approx(1.0)
+    assert m["local_recall_at_mrf_precision"] == pytest.approx(1.0)
+    assert m["operating_points"]["local"] == {"precision": 0.75, "recall": 0.75}

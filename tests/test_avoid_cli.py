@@ -92,7 +92,14 @@ def test_train_eval_and_bench_end_to_end_on_tiny_data(app, avoid_tiny, tmp_path)
         assert all(0.0 <= doc["energy"][setting][k] <= 1.0 for k in ("precision", "recall"))
     md = (out / "avoid-classification.md").read_text()
     assert "0.819" in md and "Full MRF, spatially varying model, cardinality 110" in md  # the thesis beside ours
-    for png in ("avoid-classification.png", "avoid-bp-time.png"):
+    mrf_110 = next(r for r in doc["rows"] if r["model"] == "mrf" and r["spatially_varying"] and r["cardinality"] == 110)
+    region = doc["region_pr"]  # each curve passes through its method's operating point (same test regions)
+    assert region["operating_points"]["mrf"] == {"precision": mrf_110["precision"], "recall": mrf_110["recall"]}
+    for kind, threshold in (("local", 0.5), ("mrf", doc["energy"]["tuned"]["settings"]["threshold"])):
+        at = region[kind]["thresholds"].index(threshold)
+        point = (region[kind]["precision"][at], region[kind]["recall"][at])
+        assert point == pytest.approx(tuple(region["operating_points"][kind].values()))
+    for png in ("avoid-classification.png", "avoid-bp-time.png", "avoid-region-pr.png"):
         assert (out / png).read_bytes()[:4] == b"\x89PNG"
 
     bench = tmp_path / "bench.json"

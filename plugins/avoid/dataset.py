@@ -32,6 +32,7 @@ CLASSES = ("trees", "buildings", "poles", "fences")
 THESIS_MIX = {"trees": 63, "buildings": 45, "poles": 10, "fences": 10}  # sec. 4.6.1
 PRESETS = {
     "thesis": {c: 2 * n for c, n in THESIS_MIX.items()},  # twice the thesis's 128 images, same mix
+    "large": {c: 8 * n for c, n in THESIS_MIX.items()},  # 1024 images: 16 test images of the rare classes
     "small": THESIS_MIX,
     "tiny": {"trees": 5, "buildings": 5, "poles": 5, "fences": 5},
 }

@@ -256,6 +256,7 @@ class Evaluation:
     counts: dict
     calibrated_local: dict = field(default_factory=dict)  # local classifier at a validation-chosen threshold
     bootstrap: dict = field(default_factory=dict)  # 95% intervals of local vs MRF over resampled test images
+    region_pr: dict = field(default_factory=dict)  # test precision-recall curves of both, thresholds swept
 
 
 def _row(model, sv, k, per_class) -> dict:
@@ -289,6 +290,7 @@ def evaluate(frames: Frames, bundle: Bundle, chip_for: Callable[[int], object], 
     settings = bundle.tuned
     agree, agree_exact, total = 0, 0, 0
     keep: dict = {}
+    scores: dict = {}
     jobs = [(m, sv, k) for m in ("local", "mrf") for sv in (False, True) for k in CARDINALITIES]
     for n, (model_kind, sv, k) in enumerate(jobs):
         per_class = {}
@@ -299,9 +301,10 @@ def evaluate(frames: Frames, bundle: Bundle, chip_for: Callable[[int], object], 
                 logits = model.logits(scaled[i])
                 if model_kind == "local":
                     pred = local_labels(logits)
+                    score = 1.0 / (1.0 + np.exp(-logits))
                 else:
                     rates, _, _ = spiking_bp(chip_for(k), [model], scaled[i], settings)
-                    pred = rates[0] > settings.threshold
+                    pred, score = rates[0] > settings.threshold, rates[0]
                     ref = chip_reference_bp(logits, settings) > settings.threshold
                     exact = float_bp(psi_rates_ramp(logits, settings.epsilon), settings) > settings.threshold
                     agree += int(np.sum(pred == ref))
@@ -310,6 +313,7 @@ def evaluate(frames: Frames, bundle: Bundle, chip_for: Callable[[int], object], 
                 preds.append(pred)
                 if sv and k == max(CARDINALITIES):
                     keep[(model_kind, c, i)] = pred
+                    scores[(model_kind, c, i)] = score
             per_class[c] = precision_recall(np.concatenate([p.ravel() for p in preds]), gt[c])
         rows.append(_row(model_kind, sv, k, per_class))
         if progress:
@@ -328,6 +332,10 @@ def evaluate(frames: Frames, bundle: Bundle, chip_for: Callable[[int], object], 
         kind: {c: [_counts(keep[(kind, c, i)], frames.labels[i]) for i in test[c]] for c in CLASSES}
         for kind in ("local", "mrf")
     }
+    curves = {
+        kind: region_pr({c: np.concatenate([scores[(kind, c, i)].ravel() for i in test[c]]) for c in CLASSES}, gt)
+        for kind in ("local", "mrf")
+    }
     return Evaluation(
         rows,
         occupancy,
@@ -336,6 +344,7 @@ def evaluate(frames: Frames, bundle: Bundle, chip_for: Callable[[int], object], 
         counts,
         _calibrated_local(frames, scaled, bundle, val, test),
         bootstrap_gain(counts_of["local"], counts_of["mrf"]),
+        matched_operating_points(curves, rows),
     )
 
 
@@ -369,6 +378,45 @@ def bootstrap_gain(local: dict, mrf: dict, resamples: int = 2000, seed: int = 0)
     return {k: {"precision_ci95": interval(d[:, 0]), "recall_ci95": interval(d[:, 1])} for k, d in draws.items()} | {
         "resamples": resamples,
         "rows": "spatially varying, cardinality 110",
+    }
+
+
+PR_THRESHOLDS = tuple(np.round(np.linspace(0.01, 0.99, 99), 2))  # holds every read-out threshold
+
+
+def region_pr(scores: dict[str, np.ndarray], truth: dict[str, np.ndarray]) -> dict:
+    """Class-averaged region precision and recall of per-class continuous scores (a probability, or an
+    MRF's mu value) thresholded at each of PR_THRESHOLDS."""
+    precision, recall = [], []
+    for t in PR_THRESHOLDS:
+        per_class = [precision_recall(scores[c] > t, truth[c]) for c in scores]
+        precision.append(float(np.mean([p for p, _ in per_class])))
+        recall.append(float(np.mean([r for _, r in per_class])))
+    return {"thresholds": list(PR_THRESHOLDS), "precision": precision, "recall": recall}
+
+
+def recall_at_precision(curve: dict, precision: float) -> float:
+    """The highest recall a curve of `region_pr` reaches at a precision of at least `precision` (nan if
+    no threshold gets there)."""
+    ok = [r for p, r in zip(curve["precision"], curve["recall"], strict=True) if p >= precision - 1e-12]
+    return max(ok) if ok else float("nan")
+
+
+def matched_operating_points(curves: dict, rows: list[dict]) -> dict:
+    """Both test curves (spatially varying, cardinality 110) and each method's recall at the other's
+    operating-point precision: whether BP moves the precision-recall curve or only the point on it. The
+    thresholds are swept on the test images, so these are descriptions of the curves, not operating points."""
+    point = {
+        r["model"]: (r["precision"], r["recall"])
+        for r in rows
+        if r["spatially_varying"] and r["cardinality"] == max(CARDINALITIES)
+    }
+    return {
+        "local": curves["local"],
+        "mrf": curves["mrf"],
+        "operating_points": {k: {"precision": p, "recall": r} for k, (p, r) in point.items()},
+        "mrf_recall_at_local_precision": recall_at_precision(curves["mrf"], point["local"][0]),
+        "local_recall_at_mrf_precision": recall_at_precision(curves["local"], point["mrf"][0]),
     }
 
 

@@ -26,6 +26,7 @@ RESULTS = Path("docs/results")
 
 class Preset(StrEnum):
     thesis = "thesis"
+    large = "large"
     small = "small"
     tiny = "tiny"
 
@@ -58,7 +59,9 @@ class AvoidTask(Task):
             out: Annotated[Path, typer.Argument(help="Output directory (resumed if it holds a partial run).")],
             preset: Annotated[
                 Preset,
-                typer.Option(help="thesis: 256 images in the thesis's class mix; small: 128; tiny: 20."),
+                typer.Option(
+                    help="thesis: 256 images in the thesis's class mix; large: 1024 (same mix); small: 128; tiny: 20."
+                ),
             ] = Preset.thesis,
             seed: Annotated[int, typer.Option(help="Random seed; the same seed gives the same data.")] = 0,
             workers: Annotated[int, typer.Option(help="Rendering processes.")] = 1,

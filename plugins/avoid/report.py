@@ -63,7 +63,8 @@ def markdown(ev, meta: dict) -> str:
         f"Test images per class: {ev.counts['test_images']}; unreadable images skipped: {ev.counts['skipped_images']}.",
         "",
         "Pictures: `avoid-classification.png` (Fig. 4.6-like occupancy precision-recall, local vs MRF),",
-        "`avoid-bp-time.png` (Fig. 4.4-like BP over time: potentials, spikes, counts).",
+        "`avoid-bp-time.png` (Fig. 4.4-like BP over time: potentials, spikes, counts), `avoid-region-pr.png`",
+        "(region-level precision-recall of local and MRF).",
         "",
         f"Command: `{meta.get('command', 'dlrobo avoid eval')}`",
     ]
@@ -85,6 +86,18 @@ def _comparison_lines(ev) -> list[str]:
                 f"{b[k]['recall_ci95'][0]:.3f} .. {b[k]['recall_ci95'][1]:.3f} |"
                 for k in ("local", "mrf", "mrf - local")
             ),
+            "",
+        ]
+    m = ev.region_pr
+    if m:
+        loc, mrf = m["operating_points"]["local"], m["operating_points"]["mrf"]
+        lines += [
+            "Along the region-level precision-recall curves of the test images (thresholds swept on the test "
+            "images, `avoid-region-pr.png`; a description of the curves, not an operating point): at the local "
+            f"classifier's precision ({loc['precision']:.3f}) the MRF reaches recall "
+            f"{m['mrf_recall_at_local_precision']:.3f} (local {loc['recall']:.3f}); at the MRF's precision "
+            f"({mrf['precision']:.3f}) the local classifier reaches recall {m['local_recall_at_mrf_precision']:.3f} "
+            f"(MRF {mrf['recall']:.3f}).",
             "",
         ]
     if not c:
@@ -121,6 +134,7 @@ def write(ev, out_dir: Path, meta: dict, json_path: Path | None = None) -> list[
         "counts": ev.counts,
         "calibrated_local": ev.calibrated_local,
         "bootstrap": ev.bootstrap,
+        "region_pr": ev.region_pr,
         **meta,
     }
     paths = [
@@ -128,6 +142,8 @@ def write(ev, out_dir: Path, meta: dict, json_path: Path | None = None) -> list[
         atomic_write_bytes(out_dir / "avoid-classification.md", markdown(ev, meta).encode()),
         atomic_write_bytes(out_dir / "avoid-classification.png", occupancy_png(ev.occupancy)),
     ]
+    if ev.region_pr:
+        paths.append(atomic_write_bytes(out_dir / "avoid-region-pr.png", region_pr_png(ev.region_pr)))
     return paths
 
 
@@ -162,6 +178,28 @@ def occupancy_png(occupancy: dict) -> bytes:
     np.atleast_1d(axes)[0].set_ylabel("precision")
     np.atleast_1d(axes)[0].legend(loc="lower left")
     fig.suptitle("Cell-based precision-recall (cf. thesis Fig. 4.6), spatially varying, cardinality 110")
+    return _png(fig)
+
+
+def region_pr_png(region_pr: dict) -> bytes:
+    """Class-averaged region precision-recall of the local classifier and the MRF, with their operating points."""
+    import matplotlib  # noqa: PLC0415
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt  # noqa: PLC0415
+
+    fig, ax = plt.subplots(figsize=(4.8, 4.2))
+    for kind, style, label in (("local", "--o", "local only (probability)"), ("mrf", "-s", "full MRF (mu value)")):
+        line = ax.plot(region_pr[kind]["recall"], region_pr[kind]["precision"], style, ms=3, label=label)[0]
+        op = region_pr["operating_points"][kind]
+        ax.plot(op["recall"], op["precision"], "*", ms=14, color=line.get_color(), mec="k")
+    ax.set_xlabel("recall (class average)")
+    ax.set_ylabel("precision (class average)")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower left")
+    ax.set_title(
+        "Region-level precision-recall, test images\n(spatially varying, cardinality 110; stars: operating points)"
+    )
     return _png(fig)
 
 
