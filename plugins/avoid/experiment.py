@@ -24,6 +24,7 @@ from itertools import product
 from pathlib import Path
 
 import numpy as np
+from scipy.special import expit
 
 from dlrobo.errors import BadInputError
 from dlrobo.files import atomic_write_bytes, atomic_write_json
@@ -301,7 +302,7 @@ def evaluate(frames: Frames, bundle: Bundle, chip_for: Callable[[int], object], 
                 logits = model.logits(scaled[i])
                 if model_kind == "local":
                     pred = local_labels(logits)
-                    score = 1.0 / (1.0 + np.exp(-logits))
+                    score = expit(logits)
                 else:
                     rates, _, _ = spiking_bp(chip_for(k), [model], scaled[i], settings)
                     pred, score = rates[0] > settings.threshold, rates[0]
@@ -426,7 +427,7 @@ def _calibrated_local(frames, scaled, bundle: Bundle, val, test) -> dict:
 
     def probabilities(split):
         return {
-            c: np.concatenate([1 / (1 + np.exp(-bundle.model(c, 3, 110).logits(scaled[i]).ravel())) for i in split[c]])
+            c: np.concatenate([expit(bundle.model(c, 3, 110).logits(scaled[i]).ravel()) for i in split[c]])
             for c in CLASSES
             if split[c]
         }
