@@ -116,3 +116,18 @@ def test_replay_example_drives_the_station_with_the_recorded_forces(cuts_tiny, t
         assert s["matched_windows_fraction"] > 0 and s["oracle_error_at_0.5s_mm"] < 0.5
     missing = subprocess.run([sys.executable, str(script), str(tmp_path / "none")], capture_output=True, text=True)
     assert missing.returncode == 2 and "no cuts" in missing.stderr
+
+
+def test_optimiser_probe_example_trains_on_the_eval_split(cuts_tiny, tmp_path):
+    script = Path(__file__).resolve().parents[1] / "examples" / "cut_optimiser_probe.py"
+    out = tmp_path / "probe.json"
+    done = subprocess.run([sys.executable, str(script), str(cuts_tiny), "--epochs", "10", "--hidden", "16",
+                           "--json", str(out)], capture_output=True, text=True, timeout=600)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    probe = json.loads(out.read_text())
+    assert [p["epoch"] for p in probe["curve"]] == [0, 5, 10]
+    first, last = probe["curve"][0]["train"], probe["curve"][-1]["train"]
+    assert last["mean_mm"] < first["mean_mm"]  # training lowers the training windows' error
+    assert set(last) - {"mean_mm"} <= {"fixed", "random", "tuned"}
+    bad = subprocess.run([sys.executable, str(script), str(tmp_path / "none")], capture_output=True, text=True)
+    assert bad.returncode == 2 and "not found" in bad.stderr

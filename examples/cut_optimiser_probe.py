@@ -1,0 +1,91 @@
+"""Is a model's error at 0.5 s set by L-BFGS's budget, by its capacity or by the data? Train one with Adam.
+
+    python examples/cut_optimiser_probe.py [DATA] [--model recurrent|deepmpc] [--hidden 100] [--epochs 40]
+                                           [--seed 0] [--json J]
+
+The same split, scaling and rollout loss as `dlrobo cut eval` (phase 3's chained error over the 0.5 s
+horizon), but mini-batches of 256 windows, Adam (learning rate 2e-3, cosine schedule) and no
+pre-training: DeepMPC starts from random weights at the thesis's sizes; `--hidden` sets the recurrent
+network's hidden units. Printed and written: the error at 0.5 s (mm) on the training and the test windows,
+overall and per recording setting, before training and every five epochs. Not part of the benchmark,
+whose models train with L-BFGS as the thesis's did.
+"""
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from dlrobo.errors import DlroboError
+from dlrobo.files import atomic_write_json
+from dlrobo_cut.data import load_cuts
+from dlrobo_cut.model import DeepMPC, RecurrentDeep, rollout_loss
+from dlrobo_cut.training import absolute, errors_mm, prepare
+
+BATCH = 256
+
+
+def errors(model, data, part, cuts) -> dict:
+    with torch.no_grad():
+        final = errors_mm(absolute(model(part.v, part.u).numpy(), data, part), part)[:, -1]
+    setting = np.array([cuts[o].setting for o in part.owner])
+    return {"mean_mm": float(final.mean())} | {s: float(final[setting == s].mean()) for s in np.unique(setting)}
+
+
+def probe(data_dir: str, model_name: str, hidden: int, epochs: int, seed: int, log=print) -> dict:
+    data = prepare(load_cuts(data_dir).cuts, seed)
+    torch.manual_seed(seed)
+    model = RecurrentDeep(hidden) if model_name == "recurrent" else DeepMPC()
+    params = [p for n, p in model.named_parameters() if not n.startswith("D_")]
+    opt = torch.optim.Adam(params, lr=2e-3)
+    schedule = torch.optim.lr_scheduler.CosineAnnealingLR(opt, max(epochs, 1))
+    train, curve, start = data.train, [], time.perf_counter()
+    for epoch in range(epochs + 1):  # epoch 0: the initial weights
+        for batch in torch.randperm(len(train.v)).split(BATCH) if epoch else ():
+            opt.zero_grad()
+            rollout_loss(model, train.v[batch], train.u[batch], train.target[batch]).backward()
+            opt.step()
+        if epoch:
+            schedule.step()
+        if epoch % 5 == 0 or epoch == epochs:
+            point = {
+                "epoch": epoch,
+                "seconds": round(time.perf_counter() - start, 1),
+                "train": errors(model, data, train, data.split[0]),
+                "test": errors(model, data, data.test, data.split[2]),
+            }
+            curve.append(point)
+            log(f"epoch {epoch}: train {point['train']['mean_mm']:.2f} mm, test {point['test']['mean_mm']:.2f} mm")
+    return {"model": model_name, "hidden": hidden if model_name == "recurrent" else None, "epochs": epochs,
+            "seed": seed, "train_windows": len(train.v), "test_windows": len(data.test.v), "curve": curve}  # fmt: skip
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("data", nargs="?", default="out/cut-data")
+    parser.add_argument("--model", choices=("recurrent", "deepmpc"), default="recurrent")
+    parser.add_argument("--hidden", type=int, default=100)
+    parser.add_argument("--epochs", type=int, default=40)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", type=Path)
+    args = parser.parse_args()
+    if args.epochs < 1 or args.hidden < 1:
+        parser.error("--epochs and --hidden must be at least 1")
+    try:
+        result = probe(args.data, args.model, args.hidden, args.epochs, args.seed)
+    except DlroboError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        atomic_write_json(args.json, result)
+    else:
+        print(json.dumps(result["curve"][-1]))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
