@@ -1,8 +1,9 @@
 """Scoring every candidate of a frame at once, with the same numbers as the per-rectangle definition.
 
 Candidates sharing an angle and a lattice step (dlrobo_grasp.features) share one rotated, rescaled
-lattice image, sampled once; those that also share a centre share one 24x24 window (they differ only
-in their jaw band). The first layer is linear in the window's pixels once the per-patch quantities
+lattice image; those that also share a centre share one 24x24 window (they differ only in their jaw
+band). Each lattice is the block of points its windows cover; all blocks of a frame are sampled by one
+cv2.remap call and turned into planes (masks, whitening sums, normals) by a numba kernel. The first layer is linear in the window's pixels once the per-patch quantities
 are factored out, so for window w and unit j, with W' = W1 / (channel deviation) and K = W' * (feature
 mean) (the input scaler folded into the weights):
 
@@ -21,6 +22,7 @@ from __future__ import annotations
 from collections.abc import Iterator
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 import torch
 
@@ -31,9 +33,7 @@ from dlrobo_grasp.features import (
     Frame,
     bands,
     features_at,
-    lattice_centre,
-    lattice_normals,
-    sample_lattice,
+    remap,
 )
 from dlrobo_grasp.network import GraspNetwork
 
@@ -41,34 +41,35 @@ HALF = PATCH // 2
 AREA = PATCH * PATCH
 
 
-#: the planes sampled on a lattice for each first-layer term; each term also carries plain row sums of
-#: some of its planes (the band statistics), as extra output columns
-TERMS = {"depth": ("d", "d^2"), "depth_mask": ("valid",), "colour": ("Y", "U", "V", "inside"),
-         "normals": ("nx", "ny", "nz", "normal_mask")}  # fmt: skip
-SUMMED = {"depth": (0, 1), "depth_mask": (0,), "colour": (3,), "normals": (3,)}  # image positions in the term
+#: the planes sampled on a lattice for each first-layer term; each term's kernel also carries plain row sums
+#: of some of its planes (the band statistics) as extra output columns; "depth_sq" is only summed
+TERMS = {"depth": ("d",), "depth_mask": ("valid",), "colour": ("Y", "U", "V", "inside"),
+         "normals": ("nx", "ny", "nz", "normal_mask"), "depth_sq": ("d^2",)}  # fmt: skip
+SUMMED = {"depth": (0,), "depth_mask": (0,), "colour": (3,), "normals": (3,), "depth_sq": (0,)}  # planes of the term
 
 
 def _kernels(net: GraspNetwork, scaler) -> dict[str, torch.Tensor]:
-    """Per term, the right-hand side of the row products: (24 rows, 24 cols * images, outputs)."""
+    """Per term, the right-hand side of the row products: (24 rows, 24 cols * planes, outputs)."""
     w = (net.w1 * net.w1_mask).detach()  # (7*24*24, k)
     k = w.shape[1]
     std = torch.from_numpy(np.repeat(scaler.channel_std, AREA))
     ws = (w / std[:, None]).reshape(7, PATCH, PATCH, k)  # W'
     mk = ws * torch.from_numpy(scaler.mean).reshape(7, PATCH, PATCH, 1)  # K = W' * mean
-    per_term = {  # (images, r, c, outputs)
-        "depth": torch.stack([ws[0], torch.zeros_like(ws[0])]),  # d (and d^2, for its sum only)
-        "depth_mask": torch.cat([ws[0], mk[0]], dim=-1)[None],  # one image, W'_d and K_d
+    per_term = {  # (planes, r, c, outputs)
+        "depth": ws[:1],
+        "depth_mask": torch.cat([ws[0], mk[0]], dim=-1)[None],  # W'_d and K_d
         "colour": torch.cat([ws[1:4], -mk[1:4].sum(0, keepdim=True)]),
         "normals": torch.cat([ws[4:7], -mk[4:7].sum(0, keepdim=True)]),
+        "depth_sq": torch.zeros(1, PATCH, PATCH, 0),  # summed only
     }
     out = {}
     for name, kern in per_term.items():
         ones = torch.zeros(*kern.shape[:3], len(SUMMED[name]))
-        for col, image in enumerate(SUMMED[name]):
-            ones[image, ..., col] = 1.0
+        for col, plane in enumerate(SUMMED[name]):
+            ones[plane, ..., col] = 1.0
         kern = torch.cat([kern, ones], dim=-1)
         i, r, c, n = kern.shape
-        out[name] = kern.permute(1, 2, 0, 3).reshape(r, c * i, n).contiguous()  # rows of the lhs: (c, image)
+        out[name] = kern.permute(1, 2, 0, 3).reshape(r, c * i, n).contiguous()  # rows of the lhs: (c, plane)
     return out
 
 
@@ -108,7 +109,7 @@ class Windows:
 
     def chunks(self) -> Iterator[tuple[slice, np.ndarray]]:
         """(a slice of windows of one lattice step, the candidates whose windows lie in it), at most
-        CHUNK_WINDOWS windows at a time."""
+        CHUNK_WINDOWS windows at a time (one step has few distinct bands, so few row segments)."""
         order = np.argsort(self.window_of, kind="stable")
         sorted_windows = self.window_of[order]
         edges = [0, *(np.flatnonzero(np.diff(self.step_of)) + 1), len(self.origin)]
@@ -119,65 +120,108 @@ class Windows:
                 yield span, order[a:b]
 
 
+HALF_F32, ONE_F32 = np.float32(0.5), np.float32(1.0)
+
+
+@numba.njit(cache=True)
+def _lattice_maps(a0, b0, width, height, cos_a, sin_a, step):
+    """cv2.remap coordinates of lattice blocks (corner a0, b0 and size width x height per lattice), one
+    block after another, row by row: features.lattice_to_image, point by point."""
+    map_x = np.empty(int((width * height).sum()), np.float32)
+    map_y = np.empty_like(map_x)
+    i = 0
+    for g in range(len(a0)):
+        for row in range(height[g]):
+            b = (b0[g] + row) + 0.5
+            for col in range(width[g]):
+                a = (a0[g] + col) + 0.5
+                map_x[i] = (a * cos_a[g] - b * sin_a[g]) * step[g] - 0.5
+                map_y[i] = (a * sin_a[g] + b * cos_a[g]) * step[g] - 0.5
+                i += 1
+    return map_x, map_y
+
+
+@numba.njit(cache=True)
+def _lattice_planes(yuv, depth, width, height, scale, d0):
+    """The planes of TERMS at the inner points of bordered lattice blocks ((width + 2) x (height + 2) each,
+    sampled as yuv (n, 3) and depth (n,)), in float32: features.surface_normals (scale: mm per lattice
+    pixel per mm of depth) and the masks of features_at."""
+    n = int((width * height).sum())
+    d, valid, d2 = np.zeros(n, np.float32), np.zeros(n, np.float32), np.zeros(n, np.float32)
+    colour, normal = np.zeros((n, 4), np.float32), np.zeros((n, 4), np.float32)
+    i, base = 0, 0
+    for g in range(len(width)):
+        stride = width[g] + 2
+        for row in range(height[g]):
+            for col in range(width[g]):
+                q = base + (row + 1) * stride + col + 1
+                z = depth[q]
+                if np.isfinite(yuv[q, 0]) and np.isfinite(yuv[q, 1]) and np.isfinite(yuv[q, 2]):
+                    colour[i, 0], colour[i, 1], colour[i, 2], colour[i, 3] = yuv[q, 0], yuv[q, 1], yuv[q, 2], ONE_F32
+                    if np.isfinite(z):
+                        valid[i] = ONE_F32
+                        d[i] = z - d0
+                        d2[i] = d[i] * d[i]
+                        mm = scale[g] * z
+                        nx = -((depth[q + 1] - depth[q - 1]) * HALF_F32) / mm
+                        ny = -((depth[q + stride] - depth[q - stride]) * HALF_F32) / mm
+                        norm = np.sqrt(nx * nx + ny * ny + ONE_F32)
+                        n0, n1, n2 = nx / norm, ny / norm, ONE_F32 / norm
+                        if np.isfinite(n0) and np.isfinite(n1) and np.isfinite(n2):
+                            normal[i, 0], normal[i, 1], normal[i, 2], normal[i, 3] = n0, n1, n2, ONE_F32
+                i += 1
+        base += stride * (height[g] + 2)
+    return d, valid, colour, normal, d2
+
+
 def windows(frame: Frame, rows: np.ndarray) -> Windows:
-    """The frame's candidate rows (cx, cy, angle, opening, jaw), opening >= jaw, on their lattices."""
+    """The frame's candidate rows (cx, cy, angle, opening, jaw), opening >= jaw, on their lattices: every
+    (angle, step) lattice is the block of lattice points its windows cover, sampled with a one-point border
+    (for the normals) by one remap call for the whole frame."""
     rows = np.asarray(rows, np.float64)
     finite = frame.depth_mm[np.isfinite(frame.depth_mm)]
     d0 = np.float32(np.median(finite) if finite.size else 0.0)
-    steps = np.maximum(rows[:, 3], rows[:, 4]) / PATCH  # lattice_step, vectorised
-    keys, group_of = np.unique(np.stack([steps, rows[:, 2]], 1), axis=0, return_inverse=True)
-    group_of = group_of.ravel()
     box = bands(rows[:, 3], rows[:, 4])
     if np.any(box[:, 1] != PATCH):
         raise ValueError("the fast path needs opening >= jaw")
-    window_of = np.zeros(len(rows), np.int64)
-    planes: dict[str, list[np.ndarray]] = {name: [] for name in TERMS}
-    origins, strides, step_of = [], [], []
-    n_pixels = n_windows = 0
-    for g, (step, angle) in enumerate(keys):
-        members = np.flatnonzero(group_of == g)
-        a_c, b_c = lattice_centre(rows[members, 0], rows[members, 1], angle, step)
-        a_min, b_min = int(a_c.min()), int(b_c.min())
-        span = int(b_c.max()) - b_min + 1
-        keys_1d, which = np.unique((a_c - a_min) * span + (b_c - b_min), return_inverse=True)
-        centres = np.stack([keys_1d // span + a_min, keys_1d % span + b_min], 1)
-        a0, b0 = int(centres[:, 0].min()) - HALF - 1, int(centres[:, 1].min()) - HALF - 1
-        width = int(centres[:, 0].max()) - a0 + HALF + 1
-        height = int(centres[:, 1].max()) - b0 + HALF + 1
-        yuv, depth = sample_lattice(frame, angle, step, a0, b0, width, height)
-        normals, normal_ok = lattice_normals(depth, step, frame.focal_px)
-        yuv, depth = yuv[1:-1, 1:-1], depth[1:-1, 1:-1]
-        inside = np.isfinite(yuv).all(axis=2)
-        valid = np.isfinite(depth) & inside
-        normal_mask = normal_ok & valid
-        d = np.where(valid, depth - d0, 0.0).astype(np.float32)
-        h, w = d.shape
-        colour = np.empty((h, w, 4), np.float32)
-        colour[..., :3] = np.where(inside[..., None], yuv, 0.0)
-        colour[..., 3] = inside
-        normal = np.empty((h, w, 4), np.float32)
-        normal[..., :3] = np.where(normal_mask[..., None], np.moveaxis(normals, 0, -1), 0.0)
-        normal[..., 3] = normal_mask
-        for name, table in (("depth", np.stack([d, d * d], axis=-1)), ("depth_mask", valid[..., None]),
-                            ("colour", colour), ("normals", normal)):  # fmt: skip
-            planes[name].append(table.reshape(h * w, -1))
-        ys = centres[:, 1] - HALF - (b0 + 1)
-        xs = centres[:, 0] - HALF - (a0 + 1)
-        origins.append(n_pixels + ys * w + xs)
-        strides.append(np.full(len(centres), w))
-        step_of.append(np.full(len(centres), step))
-        window_of[members] = n_windows + which.ravel()
-        n_pixels += h * w
-        n_windows += len(centres)
-    return Windows(
-        {name: torch.from_numpy(np.concatenate(tables, dtype=np.float32)) for name, tables in planes.items()},
-        np.concatenate(origins).astype(np.int64),
-        np.concatenate(strides).astype(np.int64),
-        np.concatenate(step_of),
-        window_of,
-        box[:, 2],
-        box[:, 3],
-    )
+    steps = np.maximum(rows[:, 3], rows[:, 4]) / PATCH  # lattice_step, vectorised
+    keys, group_of = np.unique(np.stack([steps, rows[:, 2]], 1), axis=0, return_inverse=True)
+    group_of = group_of.ravel()
+    n_groups = len(keys)
+    cos_a = np.array([np.cos(angle) for angle in keys[:, 1]])  # as lattice_centre and sample_lattice do it
+    sin_a = np.array([np.sin(angle) for angle in keys[:, 1]])
+    a_c = np.rint((rows[:, 0] * cos_a[group_of] + rows[:, 1] * sin_a[group_of]) / steps).astype(np.int64)
+    b_c = np.rint((-rows[:, 0] * sin_a[group_of] + rows[:, 1] * cos_a[group_of]) / steps).astype(np.int64)
+    # windows: distinct (group, centre); groups in (step, angle) order
+    lo_a, lo_b = a_c.min(), b_c.min()
+    span_a, span_b = a_c.max() - lo_a + 1, b_c.max() - lo_b + 1
+    ids, window_of = np.unique((group_of * span_a + (a_c - lo_a)) * span_b + (b_c - lo_b), return_inverse=True)
+    w_group = ids // (span_a * span_b)
+    w_a, w_b = (ids // span_b) % span_a + lo_a, ids % span_b + lo_b
+    a_min, b_min = np.full(n_groups, w_a.max()), np.full(n_groups, w_b.max())
+    a_max, b_max = np.full(n_groups, w_a.min()), np.full(n_groups, w_b.min())
+    np.minimum.at(a_min, w_group, w_a)
+    np.minimum.at(b_min, w_group, w_b)
+    np.maximum.at(a_max, w_group, w_a)
+    np.maximum.at(b_max, w_group, w_b)
+    width, height = a_max - a_min + PATCH, b_max - b_min + PATCH  # each lattice block, windows' points only
+    # the lattice blocks with a one-point border, all in one list of points, sampled by one remap call
+    map_x, map_y = _lattice_maps(a_min - HALF - 1, b_min - HALF - 1, width + 2, height + 2, cos_a, sin_a, keys[:, 0])
+    n_points = len(map_x)
+    cols = 4096  # cv2.remap wants both sides of its maps below 32767
+    padded = -(-n_points // cols) * cols
+    maps = [np.pad(m, (0, padded - n_points), constant_values=-1e6).reshape(-1, cols) for m in (map_x, map_y)]
+    yuv = remap(frame.yuv, *maps).reshape(-1, 3)[:n_points]
+    depth = remap(frame.depth_mm, *maps).reshape(-1)[:n_points]
+    scale = (keys[:, 0] / frame.focal_px).astype(np.float32)
+    d, valid, colour, normal, d2 = _lattice_planes(yuv, depth, width, height, scale, d0)
+    planes = {"depth": d[:, None], "depth_mask": valid[:, None], "colour": colour, "normals": normal,
+              "depth_sq": d2[:, None]}  # fmt: skip
+    offset = np.cumsum(width * height) - width * height
+    origin = offset[w_group] + (w_b - b_min[w_group]) * width[w_group] + (w_a - a_min[w_group])
+    tables = {name: torch.from_numpy(table) for name, table in planes.items()}
+    return Windows(tables, origin.astype(np.int64), width[w_group].astype(np.int64), keys[w_group, 0],
+                   window_of.ravel(), box[:, 2], box[:, 3])  # fmt: skip
 
 
 def _band_sums(lhs: torch.Tensor, rhs: torch.Tensor, window_of, y0, h) -> torch.Tensor:
@@ -185,13 +229,17 @@ def _band_sums(lhs: torch.Tensor, rhs: torch.Tensor, window_of, y0, h) -> torch.
 
     lhs (Kw, 24 rows, 24 cols * planes), rhs (24 rows, 24 cols * planes, outputs). The band edges of the
     candidates cut the 24 rows into segments; each segment is one matrix product over all its rows (a
-    view of lhs, no copy), and a band is a run of segments."""
-    kw, r, width = lhs.shape
+    view of lhs, no copy) added to the sum of the segments above it, and a band is the difference of
+    two of those running sums."""
+    kw, _, width = lhs.shape
     edges = np.unique(np.concatenate([y0, y0 + h]))
-    segments = [lhs[:, a:b].reshape(kw, (b - a) * width) @ rhs[a:b].reshape((b - a) * width, -1)
-                for a, b in zip(edges[:-1], edges[1:], strict=True)]  # fmt: skip
-    cum = torch.cumsum(torch.stack([torch.zeros_like(segments[0]), *segments]), dim=0)  # (segments + 1, Kw, out)
-    return cum[np.searchsorted(edges, y0 + h), window_of] - cum[np.searchsorted(edges, y0), window_of]
+    running = torch.empty(len(edges), kw, rhs.shape[2])
+    running[0].zero_()
+    for i, (a, b) in enumerate(zip(edges[:-1], edges[1:], strict=True)):
+        part = lhs[:, a:b].reshape(kw, (b - a) * width)
+        torch.addmm(running[i], part, rhs[a:b].reshape((b - a) * width, -1), out=running[i + 1])
+    window = torch.from_numpy(np.asarray(window_of))
+    return running[np.searchsorted(edges, y0 + h), window] - running[np.searchsorted(edges, y0), window]
 
 
 def _chunk_pre(
@@ -199,8 +247,9 @@ def _chunk_pre(
 ) -> torch.Tensor:
     """(len(window_of), k) first-layer pre-activations (without the bias) of candidates of gathered windows."""
     sums = {name: _band_sums(lhs, kernels[name], window_of, y0, h) for name, lhs in picked.items()}
+    sum_d2 = sums["depth_sq"][:, 0].double().numpy()
     n_d = sums["depth_mask"][:, 2 * k].double().numpy()
-    sum_d, sum_d2 = (sums["depth"][:, k + j].double().numpy() for j in (0, 1))
+    sum_d = sums["depth"][:, k].double().numpy()
     mu = np.where(n_d > 0, sum_d / np.maximum(n_d, 1), 0.0)
     var = np.where(n_d > 0, sum_d2 / np.maximum(n_d, 1) - mu**2, 0.0)
     sigma = np.maximum(np.sqrt(np.maximum(var, 0.0)), MIN_DEPTH_STD_MM)
@@ -260,7 +309,7 @@ def patches(frame: Frame, rows: np.ndarray, cached: Windows | None = None) -> tu
     win = cached if cached is not None else windows(frame, rows)
     for span, members in win.chunks():
         per_term = {name: t.reshape(t.shape[0], PATCH, PATCH, -1) for name, t in win.gather(span).items()}
-        picked = torch.cat([per_term["depth"][..., :1], per_term["depth_mask"], per_term["colour"],
+        picked = torch.cat([per_term["depth"], per_term["depth_mask"], per_term["colour"],
                             per_term["normals"]], dim=3)  # fmt: skip
         picked = picked.permute(0, 3, 1, 2).numpy()  # (n, planes 0-9, r, c)
         w = picked[win.window_of[members] - span.start]

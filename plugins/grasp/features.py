@@ -86,32 +86,46 @@ def lattice_centre(cx, cy, angle, step) -> tuple[np.ndarray, np.ndarray]:
     return a, b
 
 
+def lattice_to_image(a, b, cos_a, sin_a, step) -> tuple[np.ndarray, np.ndarray]:
+    """cv2.remap coordinates (float32, pixel centres at integers) of lattice coordinates a, b (lattice
+    indices + 1/2, float64; the other arguments broadcast with them)."""
+    map_x = (a * cos_a - b * sin_a) * step - 0.5
+    map_y = (a * sin_a + b * cos_a) * step - 0.5
+    return map_x.astype(np.float32), map_y.astype(np.float32)
+
+
+def remap(image: np.ndarray, map_x: np.ndarray, map_y: np.ndarray) -> np.ndarray:
+    """Bilinear samples of a float32 image, NaN outside it."""
+    nan = (float("nan"),) * 4
+    return cv2.remap(image, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=nan)
+
+
 def sample_lattice(frame: Frame, angle: float, step: float, a0: int, b0: int, width: int, height: int):
     """Lattice points a0..a0+width-1, b0..b0+height-1 of (angle, step): (yuv (h, w, 3), depth (h, w))."""
     a = np.arange(a0, a0 + width, dtype=np.float64) + 0.5
     b = np.arange(b0, b0 + height, dtype=np.float64) + 0.5
-    ca, sa = np.cos(angle), np.sin(angle)
-    # image point (geometric, pixel i spans [i, i+1]) -> remap coordinate (pixel centres at integers)
-    map_x = (a[None, :] * ca - b[:, None] * sa) * step - 0.5
-    map_y = (a[None, :] * sa + b[:, None] * ca) * step - 0.5
-    map_x, map_y = map_x.astype(np.float32), map_y.astype(np.float32)
-    nan = (float("nan"),) * 4
-    yuv = cv2.remap(frame.yuv, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=nan)
-    depth = cv2.remap(frame.depth_mm, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=nan)
-    return yuv, depth
+    map_x, map_y = lattice_to_image(a[None, :], b[:, None], np.cos(angle), np.sin(angle), step)
+    return remap(frame.yuv, map_x, map_y), remap(frame.depth_mm, map_x, map_y)
+
+
+def surface_normals(centre, left, right, up, down, mm_per_px) -> tuple[np.ndarray, np.ndarray]:
+    """(3, ...) unit normals by central differences of lattice depths (mm; `left` is the depth one lattice
+    pixel back along the opening axis, `up` one back across it) and their mask; x along the opening
+    axis, z towards the camera; mm_per_px = step * centre depth / focal."""
+    dzdu = (right - left) * 0.5
+    dzdv = (down - up) * 0.5
+    nx, ny = -dzdu / mm_per_px, -dzdv / mm_per_px
+    norm = np.sqrt(nx * nx + ny * ny + 1.0)
+    n = np.stack([nx / norm, ny / norm, 1.0 / norm])
+    ok = np.isfinite(n).all(axis=0)
+    return np.where(ok, n, 0.0).astype(np.float32), ok
 
 
 def lattice_normals(depth: np.ndarray, step: float, focal_px: float) -> tuple[np.ndarray, np.ndarray]:
-    """(3, h-2, w-2) unit normals by central differences on a lattice depth image (h, w) in mm, and their
-    mask; x along the opening axis, z towards the camera; mm per lattice pixel = step * depth / focal."""
+    """surface_normals of the inner (h-2, w-2) points of a lattice depth image (h, w) in mm."""
     centre = depth[1:-1, 1:-1]
-    dzdu = (depth[1:-1, 2:] - depth[1:-1, :-2]) * 0.5
-    dzdv = (depth[2:, 1:-1] - depth[:-2, 1:-1]) * 0.5
     mm_per_px = np.float32(step / focal_px) * centre
-    n = np.stack([-dzdu / mm_per_px, -dzdv / mm_per_px, np.ones_like(centre)])
-    n = n / np.sqrt((n * n).sum(axis=0, keepdims=True))
-    ok = np.isfinite(n).all(axis=0)
-    return np.where(ok, n, 0.0).astype(np.float32), ok
+    return surface_normals(centre, depth[1:-1, :-2], depth[1:-1, 2:], depth[:-2, 1:-1], depth[2:, 1:-1], mm_per_px)
 
 
 def bands(openings: np.ndarray, jaws: np.ndarray) -> np.ndarray:
