@@ -16,6 +16,12 @@ echo "== grasp: two-stage deep detection on a shipped Kinect-like frame of a hel
 $DLROBO grasp detect --rgb plugins/grasp/models/sample_rgb.png --depth plugins/grasp/models/sample_depth.png \
   --background plugins/grasp/models/sample_background.png --png "$OUT/grasp_detect.png" --json "$OUT/grasp_detect.json"
 
+echo "== grasp: score maps of Baxter's two gripper settings (Fig. 2.10): the detector constrained to each"
+for setting in baxter-wide baxter-thin; do
+  $DLROBO grasp detect --rgb plugins/grasp/models/sample_rgb.png --depth plugins/grasp/models/sample_depth.png \
+    --background plugins/grasp/models/sample_background.png --gripper "$setting" --score-map "$OUT/grasp_scores_$setting.png"
+done
+
 echo "== avoid: obstacle map of a shipped frame, belief propagation as spiking neurons on the chip emulator"
 $DLROBO avoid detect plugins/avoid/models/sample_frame.png --compute neurochip --png "$OUT/avoid_detect.png" --json "$OUT/avoid_detect.json"
 

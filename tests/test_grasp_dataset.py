@@ -108,11 +108,15 @@ def test_train_and_detect_through_the_cli(tiny, tmp_path):
         "--png",
         str(png),
     ]
-    result = runner.invoke(app, args)
+    score_map = tmp_path / "scores.png"
+    result = runner.invoke(app, [*args, "--score-map", str(score_map)])
     assert result.exit_code == 0, result.output
     doc = json.loads(out.read_text())
     assert len(doc["rectangle"]) == 4 and 0.0 <= doc["probability"] <= 1.0 and doc["candidates"] > 100
     assert png.read_bytes()[:4] == b"\x89PNG"
+    scores = cv2.imread(str(score_map))
+    green = (scores[..., 1] == 200) & (scores[..., 0] == 0) & (scores[..., 2] == 0)  # the detected rectangle
+    assert scores.shape == (480, 640, 3) and green.sum() > 20
     # bad input: a NaN-only depth image, a corrupt model, a missing file
     empty = tmp_path / "empty.png"
     cv2.imwrite(str(empty), np.zeros((480, 640), np.uint16))

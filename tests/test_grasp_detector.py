@@ -105,3 +105,22 @@ def test_fast_path_scores_equal_the_per_rectangle_reference():
         one = features_at(frame, *(float(v) for v in row))
         assert np.array_equal(masks[k], one.mask)
         assert np.allclose(values[k], one.values, atol=1e-4)
+
+
+def test_plate_score_maps_keep_the_best_score_at_each_plate_centre():
+    from dlrobo_grasp.detector import plate_score_maps
+
+    rows = np.array(
+        [
+            [50, 40, 0.0, 20, 10],  # plates at (40, 40) and (60, 40)
+            [50, 40, np.pi, 20, 10],  # the same grasp turned round: left is still the smaller x
+            [60, 60, np.pi / 2, 30, 10],  # vertical: plates at (60, 45) and (60, 75), left the smaller y
+            [5, 5, 0.0, 40, 10],  # its left plate lies off the image
+        ]
+    )
+    left, right = plate_score_maps(rows, np.array([0.3, 0.8, 0.5, 0.9]), (100, 120), radius_px=2)
+    assert left[40, 40] == np.float32(0.8) and right[40, 60] == np.float32(0.8)  # the higher of the pair
+    assert left[45, 60] == np.float32(0.5) and right[75, 60] == np.float32(0.5)
+    assert right[5, 25] == np.float32(0.9) and left[5, 0] == 0.0
+    assert left[42, 40] == np.float32(0.8) and left[40, 43] == 0.0  # within the radius only
+    assert left[40, 60] == 0.0 and right[40, 40] == 0.0

@@ -13,7 +13,7 @@ from dlrobo.errors import BadInputError
 from dlrobo.files import atomic_write_bytes, atomic_write_json
 from dlrobo.frames import encode_png, read_colour
 from dlrobo_grasp import cornell
-from dlrobo_grasp.detector import detect_two_stage
+from dlrobo_grasp.detector import detect_two_stage, plate_score_maps
 from dlrobo_grasp.search import candidates, object_mask
 from dlrobo_grasp.training import FOCAL_PX, TRAIN_PER_LABEL, DetectorPair, fingerprint, load_cases, train_pair
 
@@ -62,6 +62,18 @@ def _read_depth(path: Path) -> np.ndarray:
     return depth
 
 
+def _draw_grasp(bgr: np.ndarray, rect, plate_colour: tuple[int, int, int]) -> np.ndarray:
+    """The rectangle in green, its gripper plates (the edges p1 p2 and p3 p0, across the opening axis p0 p1)
+    in `plate_colour`."""
+    import cv2  # noqa: PLC0415
+
+    pts = rect.corners.astype(np.int32)
+    cv2.polylines(bgr, [pts], True, (0, 200, 0), 2)
+    cv2.line(bgr, tuple(pts[1]), tuple(pts[2]), plate_colour, 2)
+    cv2.line(bgr, tuple(pts[3]), tuple(pts[0]), plate_colour, 2)
+    return bgr
+
+
 def detect(
     rgb_path: Path,
     depth_path: Path,
@@ -70,6 +82,7 @@ def detect(
     model: Path,
     json_out: Path | None,
     png: Path | None,
+    score_map: Path | None = None,
 ) -> dict:
     import cv2  # noqa: PLC0415
 
@@ -100,12 +113,18 @@ def detect(
     if json_out:
         atomic_write_json(json_out, result)
     if png:
-        img = rgb[..., ::-1].copy()
-        pts = r.corners.astype(np.int32)
-        cv2.polylines(img, [pts], True, (0, 200, 0), 2)
-        cv2.line(img, tuple(pts[0]), tuple(pts[1]), (0, 0, 255), 2)  # a gripper plate edge: the opening axis end
-        cv2.line(img, tuple(pts[2]), tuple(pts[3]), (0, 0, 255), 2)
-        atomic_write_bytes(png, encode_png(img))
+        atomic_write_bytes(png, encode_png(_draw_grasp(rgb[..., ::-1].copy(), r, (0, 0, 255))))
+    if score_map:
+        left, right = plate_score_maps(rows, det.first_pass, depth.shape)
+        grey = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY).astype(np.float32) * 0.5
+        img = np.repeat(grey[..., None], 3, axis=2)  # BGR: red for the left plate, blue for the right
+        for channel, best in ((2, left), (0, right)):  # the maxima saturate: shown as log-odds 0 .. 10
+            odds = np.log(np.maximum(best, 1e-6)) - np.log(np.maximum(1.0 - best, 1e-6))
+            img[..., channel] = np.maximum(img[..., channel], 255 * np.clip(odds / 10.0, 0.0, 1.0) * (best > 0))
+        img = _draw_grasp(np.ascontiguousarray(img.astype(np.uint8)), r, (0, 255, 255))
+        label = f"{gripper}: best first-pass log-odds by plate centre (red left, blue right, 0..10)"
+        cv2.putText(img, label, (8, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
+        atomic_write_bytes(score_map, encode_png(img))
     print(
         f"best grasp at ({r.center[0]:.0f}, {r.center[1]:.0f}) px, {result['angle_deg']:.0f} deg, opening "
         f"{r.opening:.0f} px, p = {det.probability:.2f}; {len(rows)} candidates in {seconds:.1f} s"

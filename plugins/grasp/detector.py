@@ -78,3 +78,28 @@ def detect_two_stage(
     first, keep, second = score_two_stage(small, large, scaler, prepare_frame(rgb, depth_m, focal_px), rows, top)
     best = int(keep[int(np.argmax(second))])
     return Detection(GraspRectangle.from_center(*rows[best]), float(second.max()), first, keep)
+
+
+def plate_score_maps(
+    rows: np.ndarray, scores: np.ndarray, shape: tuple[int, int], radius_px: int = 5
+) -> tuple[np.ndarray, np.ndarray]:
+    """Fig. 2.10: (left, right) (H, W) maps holding at each pixel the highest score of a candidate whose
+    left (right) gripper plate is centred within `radius_px` of it, 0 where none is. The plates are the
+    ends of the opening axis, c -/+ (opening / 2) e; "left" is the one with the smaller image x."""
+    import cv2  # noqa: PLC0415
+
+    rows = np.asarray(rows, np.float64)
+    axis = np.stack([np.cos(rows[:, 2]), np.sin(rows[:, 2])], 1) * (rows[:, 3:4] / 2)
+    ends = rows[:, None, :2] + np.array([-1.0, 1.0])[None, :, None] * axis[:, None, :]  # (K, 2 ends, xy)
+    right_first = (ends[:, 0, 0] > ends[:, 1, 0]) | ((ends[:, 0, 0] == ends[:, 1, 0]) & (ends[:, 0, 1] > ends[:, 1, 1]))
+    ends[right_first] = ends[right_first, ::-1]
+    h, w = shape
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius_px + 1, 2 * radius_px + 1))
+    maps = []
+    for side in (0, 1):
+        x, y = np.rint(ends[:, side, 0]).astype(int), np.rint(ends[:, side, 1]).astype(int)
+        inside = (x >= 0) & (x < w) & (y >= 0) & (y < h)
+        peak = np.zeros((h, w), np.float32)
+        np.maximum.at(peak, (y[inside], x[inside]), np.asarray(scores, np.float32)[inside])
+        maps.append(cv2.dilate(peak, kernel))
+    return maps[0], maps[1]

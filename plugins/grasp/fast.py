@@ -3,8 +3,10 @@
 Candidates sharing an angle and a lattice step (dlrobo_grasp.features) share one rotated, rescaled
 lattice image; those that also share a centre share one 24x24 window (they differ only in their jaw
 band). Each lattice is the block of points its windows cover; all blocks of a frame are sampled by one
-cv2.remap call and turned into planes (masks, whitening sums, normals) by a numba kernel. The first layer is linear in the window's pixels once the per-patch quantities
-are factored out, so for window w and unit j, with W' = W1 / (channel deviation) and K = W' * (feature
+cv2.remap call and turned into planes (masks, whitening sums, normals) by a numba kernel.
+
+The first layer is linear in the window's pixels once the per-patch quantities are factored out, so
+for window w and unit j, with W' = W1 / (channel deviation) and K = W' * (feature
 mean) (the input scaler folded into the weights):
 
   a_j = psi_d [ (S_rows(W'_d . m_d (d - d0)) - (mu - d0) S_rows(W'_d . m_d)) / sigma - S_rows(K_d . m_d) ]

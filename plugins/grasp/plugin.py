@@ -98,11 +98,15 @@ class GraspTask(Task):
             json_out: Annotated[Path | None, typer.Option("--json", help="Write the detection as JSON.")] = None,
             png: Annotated[Path | None, typer.Option(help="Write the frame with the grasp drawn on it.")] = None,
             model: Annotated[Path | None, typer.Option(help="Detector pair (default: the one shipped).")] = None,
+            score_map: Annotated[
+                Path | None, typer.Option(help="Write the score map of Fig. 2.10 (best score per plate centre).")
+            ] = None,
         ) -> None:
             """Detect the best grasp rectangle in one RGB-D frame (two-stage cascade)."""
             from dlrobo_grasp.commands import detect as run_detection  # noqa: PLC0415
 
-            run_detection(rgb, depth, background, gripper.value, model or SHIPPED_DETECTOR, json_out, png)
+            detector = model or SHIPPED_DETECTOR
+            run_detection(rgb, depth, background, gripper.value, detector, json_out, png, score_map)
 
         @app.command("eval")
         def evaluate(
