@@ -13,7 +13,7 @@ from types import MappingProxyType
 from typing import TYPE_CHECKING, Any, ClassVar, Self
 
 from dlrobo.errors import BadInputError, NotBuiltError, NotConnectedError
-from dlrobo.types import EndEffectorState, RGBDFrame
+from dlrobo.types import EndEffectorState, GraspCommand, GraspOutcome, RGBDFrame
 
 if TYPE_CHECKING:  # scipy loads only where spiking networks are used
     from dlrobo.spiking import SpikingNetwork, SpikingRun
@@ -22,7 +22,7 @@ if TYPE_CHECKING:  # scipy loads only where spiking networks are used
 CAPABILITIES: Mapping[str, str] = MappingProxyType(
     {
         "rgbd_camera": "registered colour + depth frames (capture_rgbd)",
-        "parallel_gripper": "executes a GraspCommand with a parallel-jaw gripper",
+        "parallel_gripper": "executes a GraspCommand with a parallel-jaw gripper (grasp) and reports the outcome",
         "force_control": "act(EndEffectorWrench) for one control period; end_effector_state(); reset(**scene)",
         "mavlink_vehicle": "a vehicle reached over MAVLink (position targets, camera frames)",
         "spiking_compute": "runs spiking networks (integrate-and-fire neurons)",
@@ -81,6 +81,11 @@ class Backend:
         self._send(sent)
         return sent
 
+    def grasp(self, command: GraspCommand) -> GraspOutcome:
+        """Execute a parallel-jaw grasp (needs `parallel_gripper`) and report whether the object is held."""
+        self._require("grasp", "parallel_gripper")
+        return self._grasp(command.clipped(self.limits))
+
     def reset(self, **scene: Any) -> None:
         """Set the robot's world up anew from a task-specific scene description (e.g. the item to cut)."""
         self._require("reset")
@@ -121,6 +126,9 @@ class Backend:
 
     def _send(self, command: Any) -> None:
         raise NotBuiltError(f"backend {self.name or type(self).__name__}: {type(command).__name__} is not built yet")
+
+    def _grasp(self, command: GraspCommand) -> GraspOutcome:
+        raise NotBuiltError(f"backend {self.name or type(self).__name__}: grasp execution is not built yet")
 
     def _reset(self, **scene: Any) -> None:
         raise NotBuiltError(f"backend {self.name or type(self).__name__}: reset is not built")

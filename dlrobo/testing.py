@@ -155,3 +155,6 @@ class BackendContract:
             sent = connected.act(command)
         assert sent.opening_m == pytest.approx(max_open)
         assert np.allclose(sent.approach, [0, 0, -1.0])
+        with _skip_if_not_built():
+            outcome = connected.grasp(command)
+        assert isinstance(outcome.held, bool) and outcome.sent.opening_m <= max_open

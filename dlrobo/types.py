@@ -53,12 +53,36 @@ class Pose:
         object.__setattr__(self, "position", p)
         object.__setattr__(self, "quaternion", q / norm)
 
+    @classmethod
+    def from_yaw(cls, position, yaw_rad: float) -> Pose:
+        """A pose at `position` turned by `yaw_rad` about the z axis."""
+        return cls(np.asarray(position, dtype=float), np.array([np.cos(yaw_rad / 2), 0.0, 0.0, np.sin(yaw_rad / 2)]))
+
+    def rotation(self) -> np.ndarray:
+        """The 3x3 rotation matrix of the quaternion."""
+        w, x, y, z = self.quaternion
+        return np.array(
+            [
+                [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+            ]
+        )
+
+    @property
+    def yaw(self) -> float:
+        """The heading of the pose's x axis about z (radians)."""
+        r = self.rotation()
+        return float(np.arctan2(r[1, 0], r[0, 0]))
+
 
 @dataclass(frozen=True)
 class RGBDFrame:
     """One registered colour + depth frame, as a Kinect-like sensor delivers it.
 
     rgb: (H, W, 3) uint8; depth: (H, W) float32 metres, NaN where the sensor returned nothing.
+    camera_pose: the camera in the world (the robot's base frame); its own axes are x forward along the
+    optical axis, y left and z up (the ROS / SAPIEN body convention).
     """
 
     rgb: np.ndarray
@@ -88,6 +112,18 @@ class RGBDFrame:
         """Boolean mask of pixels with a depth return."""
         return np.isfinite(self.depth) & (self.depth > 0)
 
+    def to_world(self, u, v, z) -> np.ndarray:
+        """(N, 3) world points of pixels (u, v) (column, row; a pixel spans [u, u + 1)) at depth z (metres
+        along the optical axis). Needs `camera_pose`."""
+        if self.camera_pose is None:
+            raise BadInputError("this frame has no camera pose, so its pixels cannot be placed in the world")
+        k = self.intrinsics
+        z = np.asarray(z, dtype=float)
+        right = (np.asarray(u, dtype=float) + 0.5 - k.cx) * z / k.fx
+        down = (np.asarray(v, dtype=float) + 0.5 - k.cy) * z / k.fy
+        local = np.stack([z, -right, -down], axis=-1)
+        return local @ self.camera_pose.rotation().T + self.camera_pose.position
+
 
 class Limits(Protocol):
     """What a backend publishes about its safety limits; read by `Command.clipped`."""
@@ -111,6 +147,15 @@ class GraspCommand:
         if not np.isfinite(norm) or norm < 1e-9:
             raise BadInputError("grasp approach vector must be finite and non-zero")
         return replace(self, approach=approach / norm, opening_m=opening)
+
+
+@dataclass(frozen=True)
+class GraspOutcome:
+    """What a robot reports after executing a GraspCommand (approach, close, lift 30 cm, hold 1 s): the
+    command as sent and whether the gripper still holds the object at the end."""
+
+    sent: GraspCommand
+    held: bool
 
 
 @dataclass(frozen=True)

@@ -69,3 +69,26 @@ def test_position_target_clipping_keeps_the_vehicle_in_its_box():
     assert sent.down == pytest.approx(-5.0)
     assert np.hypot(sent.north, sent.east) <= 10.0
     assert PositionTarget(0.0, 0.0, 3.0).clipped({"max_altitude_m": 5.0}).down == 0.0  # never below ground
+
+
+def test_pose_yaw_and_rotation():
+    pose = Pose.from_yaw([1.0, 2.0, 3.0], np.deg2rad(120.0))
+    assert pose.yaw == pytest.approx(np.deg2rad(120.0))
+    assert np.allclose(pose.rotation() @ [1.0, 0.0, 0.0], [np.cos(np.deg2rad(120)), np.sin(np.deg2rad(120)), 0.0])
+    q = np.array([0.3, 0.5, -0.2, 0.7])
+    r = Pose(np.zeros(3), q).rotation()
+    assert np.allclose(r @ r.T, np.eye(3)) and np.linalg.det(r) == pytest.approx(1.0)
+
+
+def test_pixels_to_world_for_a_camera_looking_straight_down():
+    # camera 2 m above the origin, optical axis (its x) pointing down, its left (y) along world +y:
+    # a pitch of +90 deg about y
+    down = Pose(np.array([0.0, 0.0, 2.0]), np.array([np.cos(np.pi / 4), 0.0, np.sin(np.pi / 4), 0.0]))
+    f = RGBDFrame(np.zeros((3, 4, 3), np.uint8), np.full((3, 4), 2.0, np.float32), K, camera_pose=down)
+    centre = f.to_world([1.5], [1.0], [2.0])[0]  # pixel (1.5, 1.0) spans the principal point (2.0, 1.5)
+    assert np.allclose(centre, [0.0, 0.0, 0.0], atol=1e-12)
+    right = f.to_world([3.5], [1.0], [2.0])[0]  # 2 px right of the principal point, fx = 2: 1 m per metre
+    image_right = down.rotation() @ [0.0, -1.0, 0.0]  # the camera's right is its -y
+    assert np.allclose(right, 2.0 * image_right, atol=1e-12)
+    with pytest.raises(BadInputError, match="camera pose"):
+        frame().to_world([0], [0], [1.0])

@@ -231,3 +231,29 @@ def evaluate(data: Path, results: Path, json_out: Path | None, iterations: int, 
         atomic_write_json(json_out, {**{k: v for k, v in meta.items() if k != "preamble"}, **tables(result)})
     console.print("wrote " + ", ".join(str(p) for p in paths))
     return result
+
+
+def run_robot(robot, robot_name: str, model: Path, trials: int, objects: int, seed: int, json_out: Path | None,
+              results: Path | None) -> dict:  # fmt: skip
+    """Sec. 2.8 on a connected simulated robot: grasp trials with the detector, a summary and its files."""
+    from dlrobo_grasp.robot import run_trials, summary  # noqa: PLC0415
+
+    pair = DetectorPair.load(model)
+    start = time.perf_counter()
+    done, frames = run_trials(robot, pair, robot_name, trials, objects, seed, log=console.print, keep_frames=6)
+    result = {**summary(done, robot_name), "seed": seed, "objects": objects, "model": str(model),
+              "seconds": time.perf_counter() - start, "command": command_line()}  # fmt: skip
+    if json_out:
+        atomic_write_json(json_out, result)
+    if results:
+        from dlrobo_grasp.report import write_robot  # noqa: PLC0415
+
+        for path in write_robot(result, frames, Path(results)):
+            console.print(f"wrote {path}")
+    low, high = result["ci95"]
+    thesis = result["thesis_success"]
+    console.print(
+        f"{robot_name}: {sum(t.held for t in done)} of {len(done)} grasps held ({result['success']:.0%}, 95% "
+        f"{low:.0%}-{high:.0%})" + (f"; thesis {thesis:.0%} on the real robot" if thesis else "")
+    )
+    return result

@@ -4,7 +4,7 @@ Image i is drawn from the seed sequence (seed, i): an object of the procedural l
 object id of z.txt), placed on the white table at a random position and yaw, seen by the Kinect-like
 camera (with its noise and missing returns), plus the bare table as background image. Candidate
 rectangles come from the detection search space (background subtraction, PR2 gripper limits); up to
-MAX_TRIALS of them (see `_trial_order`) are executed as simulated grasp trials, the gripper opened to the
+MAX_TRIALS of them (see `trial_order`) are executed as simulated grasp trials, the gripper opened to the
 rectangle's opening, until MAX_POSITIVES positives and MAX_NEGATIVES negatives are found. After each
 success, up to NEIGHBOURS untried lattice neighbours of it (one position step, one angle step) are tried
 next, as a person labelling Cornell marks several rectangles around a good grasp; so the labels cover
@@ -29,6 +29,7 @@ from dlrobo.records import RecordLog
 from dlrobo.workers import map_jobs
 from dlrobo_grasp import cornell
 from dlrobo_grasp.rectangles import GraspRectangle
+from dlrobo_grasp.robot import top_down_grasp
 
 FORMAT, VERSION = "dlrobo-grasp-dataset", 2
 PRESETS = {"cornell": 1000, "small": 200, "tiny": 3}
@@ -38,43 +39,14 @@ _STATE: dict = {}
 
 
 def _grasp_of(row: np.ndarray, depth: np.ndarray, intrinsics, camera_pose):
-    """The top-down grasp a rectangle stands for: its centre, the opening axis on the table, and the
-    highest object point in the central third of the rectangle (sec. 2.3's grasp point)."""
+    """The top-down grasp a rectangle stands for (`dlrobo_grasp.robot.top_down_grasp`, table at z = 0)."""
     from dlrobo_sapien.grasping import TopDownGrasp, pixel_to_world  # noqa: PLC0415
 
-    cx, cy, angle, opening, jaw = (float(v) for v in row)
-    axis = np.array([np.cos(angle), np.sin(angle)])
-    normal = np.array([-axis[1], axis[0]])
-    z_centre = depth[int(cy), int(cx)]
-    if not np.isfinite(z_centre):
-        return None
-    ends = pixel_to_world(
-        np.array([cx - axis[0] * opening / 2, cx + axis[0] * opening / 2]),
-        np.array([cy - axis[1] * opening / 2, cy + axis[1] * opening / 2]),
-        np.array([z_centre, z_centre]),
-        intrinsics,
-        camera_pose,
-    )
-    t, s = np.meshgrid(np.linspace(-opening / 6, opening / 6, 7), np.linspace(-jaw / 2, jaw / 2, 7))
-    u = np.clip((cx + t * axis[0] + s * normal[0]).astype(int), 0, depth.shape[1] - 1).ravel()
-    v = np.clip((cy + t * axis[1] + s * normal[1]).astype(int), 0, depth.shape[0] - 1).ravel()
-    z = depth[v, u]
-    ok = np.isfinite(z)
-    if not ok.any():
-        return None
-    top = float(pixel_to_world(u[ok], v[ok], z[ok], intrinsics, camera_pose)[:, 2].max())
-    centre = pixel_to_world(np.array([cx]), np.array([cy]), np.array([z_centre]), intrinsics, camera_pose)[0]
-    d = ends[1] - ends[0]
-    return TopDownGrasp(
-        float(centre[0]),
-        float(centre[1]),
-        max(0.004, top - 0.02),
-        float(np.arctan2(d[1], d[0])),
-        float(np.hypot(d[0], d[1])),
-    )
+    grasp = top_down_grasp(row, depth, lambda u, v, z: pixel_to_world(u, v, z, intrinsics, camera_pose))
+    return None if grasp is None else TopDownGrasp(*grasp)
 
 
-def _trial_order(rows: np.ndarray, mask: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+def trial_order(rows: np.ndarray, mask: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """Up to MAX_TRIALS candidates, in random order: two of three from those that look like a grasp (the
     centre on the object, both short edges off it, as a person labelling Cornell would draw one), one of
     three from anywhere, interleaved, so that both labels turn up."""
@@ -172,7 +144,7 @@ def _render_one(job: tuple[int, int, str]) -> dict:
     except BadInputError as exc:
         return {**record, "skipped": str(exc)}
     positives, negatives = [], []
-    queue, tried, trials = deque(_trial_order(rows, obj.mask, rng)), np.zeros(len(rows), bool), 0
+    queue, tried, trials = deque(trial_order(rows, obj.mask, rng)), np.zeros(len(rows), bool), 0
     while queue and trials < MAX_TRIALS:
         k = int(queue.popleft())
         if tried[k]:

@@ -13,10 +13,7 @@ from typing import Annotated
 import typer
 
 from dlrobo.compose import open_backend, registry_of
-from dlrobo.errors import not_built
 from dlrobo.task import Task
-
-ISSUE = 3
 
 
 class Gripper(StrEnum):
@@ -145,9 +142,20 @@ class GraspTask(Task):
         def run(
             ctx: typer.Context,
             robot: Annotated[str, typer.Option(help="Backend that senses and grasps (pr2, baxter).")] = "pr2",
+            trials: Annotated[int, typer.Option(help="Grasp trials (the thesis ran 100 per robot).")] = 100,
+            objects: Annotated[int, typer.Option(help="Distinct objects, placed in turn (the thesis: 30).")] = 30,
+            seed: Annotated[int, typer.Option(help="Seed of the objects, placements and sensor noise.")] = 0,
+            model: Annotated[Path | None, typer.Option(help="Detector pair (default: the one shipped).")] = None,
+            json_out: Annotated[Path | None, typer.Option("--json", help="Write every trial as JSON.")] = None,
+            results: Annotated[
+                Path | None, typer.Option(help="Write grasp-robot-<robot>.{md,json,png} into this directory.")
+            ] = None,
         ) -> None:
-            """Detect and execute grasps with a simulated robot."""
-            open_backend(robot, self.needs["robot"], command="dlrobo grasp run", registry=registry_of(ctx))
-            raise not_built("grasp run", ISSUE)
+            """Detect and execute grasps with a simulated robot (sec. 2.8's protocol)."""
+            from dlrobo_grasp.commands import run_robot  # noqa: PLC0415
+
+            backend = open_backend(robot, self.needs["robot"], command="dlrobo grasp run", registry=registry_of(ctx))
+            with backend:
+                run_robot(backend, robot, model or SHIPPED_DETECTOR, trials, objects, seed, json_out, results)
 
         return app

@@ -164,3 +164,74 @@ def write(result: dict, results: Path, meta: dict) -> list[Path]:
         atomic_write_bytes(results / "grasp-features.png", features_png(result["features"])),
     ]  # fmt: skip
     return paths
+
+
+def _robot_md(result: dict) -> str:
+    name, low, high = result["robot"], *result["ci95"]
+    thesis = result["thesis_success"]
+    lines = [
+        f"# Grasps executed by the simulated {name} (thesis sec. 2.8, Tables 2.4-2.5)",
+        "",
+        "Produced by `dlrobo grasp run`. Protocol of sec. 2.8: a background frame of the empty table, then",
+        "per trial one object at a random position and yaw inside a 25 cm square, one Kinect frame, the",
+        "two-stage detector's best rectangle turned into a top-down grasp, executed in SAPIEN physics (close,",
+        "lift 30 cm, hold 1 s; success when the object is still held). Objects from another draw of the",
+        "procedural library than the training data (new to the detector).",
+        "A placement counts only if one of up to 48 hand-chosen grasps holds (the thesis placed objects",
+        "so that a viable grasp existed); a trial redraws up to 5 placements, else it is left out as not",
+        "graspable, as the thesis left out 5 of its 35 objects.",
+        f"{result['trials']} counted trials over {result['objects']} objects ({result['not_graspable']} left out "
+        f"as not graspable), seed {result['seed']}; detector `{result['model']}`.",
+        "",
+        "| | ours (simulated) | thesis (real robot) |",
+        "|---|---|---|",
+        f"| success rate | {result['success']:.2f} (95% {low:.2f}-{high:.2f}) | "
+        + (f"{thesis:.2f} (100 trials) |" if thesis is not None else "- |"),
+        "",
+        "By object category:",
+        "",
+        "| category | trials | success |",
+        "|---|---|---|",
+        *(f"| {c} | {v['trials']} | {v['success']:.2f} |" for c, v in result["by_category"].items()),
+        "",
+        "Gripper settings used: " + ", ".join(f"{s} {n}" for s, n in result["settings"].items()) + ".",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def robot_png(frames: list) -> bytes:
+    """Executed detections: each frame zoomed on its rectangle, green when the object was held."""
+    import cv2  # noqa: PLC0415
+    import matplotlib  # noqa: PLC0415
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt  # noqa: PLC0415
+
+    fig, axes = plt.subplots(2, 3, figsize=(10, 6))
+    for ax in axes.ravel():
+        ax.axis("off")
+    for ax, (rgb, trial) in zip(axes.ravel(), frames, strict=False):
+        img = np.ascontiguousarray(rgb.copy())
+        if trial.rectangle is not None:
+            pts = np.array(trial.rectangle, np.int32)
+            colour = (0, 200, 0) if trial.held else (220, 0, 0)
+            cv2.polylines(img, [pts], True, colour, 2)
+            cv2.line(img, tuple(pts[1]), tuple(pts[2]), (255, 200, 0), 2)  # the plates
+            cv2.line(img, tuple(pts[3]), tuple(pts[0]), (255, 200, 0), 2)
+            x0, y0 = np.maximum(pts.min(0) - 60, 0)
+            x1, y1 = pts.max(0) + 60
+            img = img[y0:y1, x0:x1]
+        ax.imshow(img)
+        ax.set_title(f"{trial.name}: {'held' if trial.held else 'failed'} (p {trial.probability:.2f})", fontsize=8)
+    fig.suptitle("Detections executed by the simulated robot (green: held, red: failed; plates yellow)", fontsize=9)
+    return _png(fig)
+
+
+def write_robot(result: dict, frames: list, results: Path) -> list[Path]:
+    stem = Path(results) / f"grasp-robot-{result['robot']}"
+    return [
+        atomic_write_json(stem.with_suffix(".json"), result),
+        atomic_write_bytes(stem.with_suffix(".md"), _robot_md(result).encode()),
+        atomic_write_bytes(stem.with_suffix(".png"), robot_png(frames)),
+    ]

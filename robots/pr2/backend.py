@@ -1,5 +1,6 @@
-"""The simulated PR2: head Kinect over a table, an 8 cm parallel gripper, and force control of a knife
-held in the gripper at a cutting station (30 N per axis, 1 kHz control)."""
+"""The simulated PR2: head Kinect over a table, an 8 cm parallel gripper that closes fully (the arm lands
+within 0.5 cm, sec. 2.8), and force control of a knife held in the gripper at a cutting station (30 N per
+axis, 1 kHz control)."""
 
 from __future__ import annotations
 
@@ -34,13 +35,21 @@ class PR2Backend(SapienTabletopBackend):
 
         self.library = load_library(self.options.get("materials_file"))
         self.station = CuttingStation()
-        self._reset()
+        self._reset_station()
 
     def _close(self) -> None:
         super()._close()
         self.station = None
 
-    def _reset(
+    def _reset(self, **scene: Any) -> None:
+        """`reset(object_id=...)` sets the grasping table up (see dlrobo_sapien.backend); any other scene
+        is an item at the cutting station."""
+        if "object_id" in scene:
+            super()._reset(**scene)
+        else:
+            self._reset_station(**scene)
+
+    def _reset_station(
         self,
         material: str = "potato",
         knife: str = "paring",
@@ -60,9 +69,10 @@ class PR2Backend(SapienTabletopBackend):
         self.station.load(materials[material].varied(size, toughness), knives[knife], temperature_c)
 
     def _send(self, command: Any) -> None:
-        if not isinstance(command, EndEffectorWrench):
+        if isinstance(command, EndEffectorWrench):
+            self.station.step(command.force, command.torque)
+        else:
             super()._send(command)
-        self.station.step(command.force, command.torque)
 
     def _end_effector_state(self) -> EndEffectorState:
         position, quaternion, velocity = self.station.state()

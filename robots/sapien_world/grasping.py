@@ -74,7 +74,9 @@ def _add_collision(builder, part: Part, pose: sapien.Pose, material, density: fl
 class GraspWorld:
     """One render scene, reused for every image of a process, and a fresh physics scene per grasp trial."""
 
-    def __init__(self, seed: int = 0) -> None:
+    def __init__(self, camera_eye=(-0.28, 0.0, 0.52), camera_target=(0.0, 0.0, 0.0)) -> None:
+        """The camera looks from `camera_eye` at `camera_target` (table frame: the table top at z = 0,
+        objects placed around the origin); the default is the dataset's camera, about 0.6 m away."""
         self.render_scene = new_scene()
         table = self.render_scene.create_actor_builder()
         table.add_box_visual(
@@ -83,7 +85,7 @@ class GraspWorld:
             sapien.render.RenderMaterial(base_color=[0.93, 0.93, 0.9, 1.0], roughness=0.8),
         )
         table.build_static(name="table")
-        pose = look_at(np.array([-0.28, 0.0, 0.52]), np.array([0.0, 0.0, 0.0]))
+        pose = look_at(np.array(camera_eye, dtype=float), np.array(camera_target, dtype=float))
         self.camera = KinectCamera(self.render_scene, pose, name="kinect")
         self._meshes = tempfile.TemporaryDirectory(prefix="dlrobo-objects-")
 
@@ -154,7 +156,9 @@ class GraspWorld:
         for j in self.joints[4:]:
             j.set_drive_properties(1e3, 1e2)
 
-    def trial(self, spec: ObjectSpec, placement: Placement, grasp: TopDownGrasp) -> bool:
+    def trial(self, spec: ObjectSpec, placement: Placement, grasp: TopDownGrasp, closed_m: float = 0.0) -> bool:
+        """Whether the gripper, sent to `grasp`, lifts the object 15 cm and still holds it after 1 s. The
+        fingers close until their inner faces are `closed_m` apart (a gripper setting's closed width)."""
         self._new_physics()
         b = self.physics.create_actor_builder()
         material = sapien.physx.PhysxMaterial(0.9, 0.7, 0.0)
@@ -171,7 +175,7 @@ class GraspWorld:
             for j, v in zip(self.joints, target, strict=True):
                 j.set_drive_target(v)
             self._ramp(target, [2], max(grasp.fingertip_z, 0.004), 300)
-            self._ramp(target, [4, 5], 0.0, 250)
+            self._ramp(target, [4, 5], closed_m / 2 + FINGER_HALF[1] if closed_m > 0 else 0.0, 250)
             self._ramp(target, [2], grasp.fingertip_z + 0.3, 400)
             for _ in range(500):
                 self.physics.step()

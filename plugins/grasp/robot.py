@@ -1,0 +1,228 @@
+"""`dlrobo grasp run`: detected grasps executed by a simulated robot (thesis sec. 2.8).
+
+The protocol of sec. 2.8: the robot first takes a frame of the empty table as the background image
+(its depth also gives the table's height); then, trial after trial, one object is placed at a random
+position and orientation inside a 25 cm x 25 cm square, the robot takes one RGB-D frame, the two-stage
+detector picks the best rectangle, and the rectangle becomes a grasp (the point, a top-down approach,
+the rotation of the opening axis, the opening) that the robot executes: close, lift 30 cm, hold 1 s,
+success when the object is still held. Baxter's two gripper settings are searched separately (Fig.
+2.10) and the better-scoring detection is executed with its setting, standing in for the thesis's
+choice of a setting per object. Objects come from another draw of the procedural library than the
+training data, so they are new to the detector, as the thesis's were.
+
+As in the thesis, a trial counts only placements with at least one viable grasp ("objects were always
+placed in configurations in which at least one viable grasp was visible and accessible"): before the
+detector runs, the experimenter tries up to VIABILITY_GRASPS candidate grasps by hand (the order the
+dataset's labeller uses, mostly rectangles that look like grasps) and stops at the first that holds; a
+placement without one is drawn again, up to PLACEMENT_TRIES times, and a trial without any viable
+placement is counted as not graspable and left out of the success rate (the thesis left out 5 of its 35
+objects so).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from dlrobo.errors import BadInputError
+from dlrobo.types import GraspCommand, Pose, RGBDFrame
+from dlrobo_grasp.rectangles import GraspRectangle
+
+SQUARE_M = 0.25  # objects are placed inside this square around the workspace centre
+PLACEMENT_TRIES = 5  # placements drawn for a trial until one has a viable grasp
+VIABILITY_GRASPS = 48  # hand-chosen grasps tried to find whether a placement has a viable one
+TOP_DOWN = np.array([0.0, 0.0, -1.0])
+SETTINGS = {"pr2": ("pr2",), "baxter": ("baxter-wide", "baxter-thin")}  # search spaces a robot tries
+BACKEND_SETTING = {"pr2": None, "baxter-wide": "wide", "baxter-thin": "thin"}  # the robot's gripper setting
+THESIS_SUCCESS = {"pr2": 0.89, "baxter": 0.84}  # Tables 2.4 and 2.5, 100 trials each
+
+
+def top_down_grasp(row, depth: np.ndarray, to_world: Callable, table_z: float = 0.0):
+    """(x, y, fingertip z, yaw of the opening axis, opening), metres and radians, of the top-down grasp a
+    rectangle (cx, cy, angle, opening, jaw in pixels) stands for: its centre, its opening axis on the
+    object's surface, and the fingertips 2 cm below the highest point of the rectangle's central third
+    (sec. 2.3's grasp point), but at least 4 mm above the table. None where the depth is missing."""
+    cx, cy, angle, opening, jaw = (float(v) for v in row)
+    axis = np.array([np.cos(angle), np.sin(angle)])
+    normal = np.array([-axis[1], axis[0]])
+    z_centre = depth[int(cy), int(cx)]
+    if not np.isfinite(z_centre):
+        return None
+    ends = to_world(
+        np.array([cx - axis[0] * opening / 2, cx + axis[0] * opening / 2]),
+        np.array([cy - axis[1] * opening / 2, cy + axis[1] * opening / 2]),
+        np.array([z_centre, z_centre]),
+    )
+    t, s = np.meshgrid(np.linspace(-opening / 6, opening / 6, 7), np.linspace(-jaw / 2, jaw / 2, 7))
+    u = np.clip((cx + t * axis[0] + s * normal[0]).astype(int), 0, depth.shape[1] - 1).ravel()
+    v = np.clip((cy + t * axis[1] + s * normal[1]).astype(int), 0, depth.shape[0] - 1).ravel()
+    z = depth[v, u]
+    ok = np.isfinite(z)
+    if not ok.any():
+        return None
+    top = float(to_world(u[ok], v[ok], z[ok])[:, 2].max())
+    centre = to_world(np.array([cx]), np.array([cy]), np.array([z_centre]))[0]
+    d = ends[1] - ends[0]
+    return (
+        float(centre[0]),
+        float(centre[1]),
+        max(table_z + 0.004, top - 0.02),
+        float(np.arctan2(d[1], d[0])),
+        float(np.hypot(d[0], d[1])),
+    )
+
+
+def grasp_command(rect: GraspRectangle, frame: RGBDFrame, table_z: float) -> GraspCommand | None:
+    """The GraspCommand (robot base frame) of a detected rectangle in `frame`, or None without depth."""
+    cx, cy = rect.center
+    grasp = top_down_grasp([cx, cy, rect.angle, rect.opening, rect.jaw], frame.depth, frame.to_world, table_z)
+    if grasp is None:
+        return None
+    x, y, z, yaw, opening = grasp
+    return GraspCommand(Pose.from_yaw([x, y, z], yaw), TOP_DOWN, opening)
+
+
+def table_height(background: RGBDFrame) -> float:
+    """The table top's height from the empty-table frame: the median height of the central pixels."""
+    h, w = background.depth.shape
+    v, u = np.mgrid[h // 4 : 3 * h // 4 : 8, w // 4 : 3 * w // 4 : 8]
+    z = background.depth[v, u]
+    ok = np.isfinite(z)
+    if ok.sum() < 10:
+        raise BadInputError("the background frame shows too little of the table to find its height")
+    return float(np.median(background.to_world(u[ok], v[ok], z[ok])[:, 2]))
+
+
+@dataclass(frozen=True)
+class Trial:
+    number: int
+    object_id: int
+    category: str
+    name: str
+    setting: str
+    probability: float
+    held: bool
+    rectangle: list | None  # corners in pixels, None when nothing was detected
+    note: str = ""
+
+
+def run_trials(robot, pair, robot_name: str, trials: int, objects: int, seed: int,
+               log: Callable[[str], None] = print, keep_frames: int = 0) -> tuple[list[Trial], list]:  # fmt: skip
+    """Run `trials` grasp trials over `objects` objects on a connected robot backend; returns the trials and
+    up to `keep_frames` (frame, trial) pairs for pictures."""
+    from dlrobo_grasp.detector import detect_two_stage  # noqa: PLC0415
+    from dlrobo_grasp.search import candidates, object_mask  # noqa: PLC0415
+
+    if trials < 1 or objects < 1:
+        raise BadInputError("--trials and --objects must be at least 1")
+    rng = np.random.default_rng([seed, 28])
+    catalogue = robot.object_catalogue()
+    chosen = [catalogue[int(k)] for k in rng.choice(len(catalogue), size=min(objects, len(catalogue)), replace=False)]
+    robot.reset(object_id=None, seed=seed)
+    background = robot.capture_rgbd()
+    table_z = table_height(background)
+    done: list[Trial] = []
+    frames: list = []
+    for number in range(trials):
+        obj = chosen[number % len(chosen)]
+        record = {"number": number, "object_id": obj["object_id"], "category": obj["category"], "name": obj["name"]}
+        for attempt in range(PLACEMENT_TRIES):
+            x, y = rng.uniform(-SQUARE_M / 2, SQUARE_M / 2, 2)
+            yaw, noise = float(rng.uniform(0, 2 * np.pi)), (seed * 100_003 + number) * 8 + attempt
+            scene = {"object_id": obj["object_id"], "x": float(x), "y": float(y), "yaw": yaw, "seed": noise}
+            robot.reset(**scene)
+            frame = robot.capture_rgbd()
+            if _viable(robot, frame, background, table_z, scene, robot_name, rng):
+                break
+        else:
+            trial = Trial(**record, setting="", probability=0.0, held=False, rectangle=None, note="not graspable")
+            done.append(trial)
+            log(f"trial {number + 1}/{trials}: {obj['name']} ({obj['category']}) not graspable anywhere we put it")
+            continue
+        focal_px = frame.intrinsics.fx
+        best = None
+        for setting in SETTINGS.get(robot_name, ("pr2",)):
+            try:
+                rows = candidates(object_mask(frame.rgb, background.rgb, frame.depth), frame.depth, focal_px, setting)
+            except BadInputError:
+                continue  # nothing fits this gripper setting here
+            det = detect_two_stage(pair.small, pair.large, pair.scaler, frame.rgb, frame.depth, rows, focal_px)
+            if best is None or det.probability > best[1].probability:
+                best = (setting, det)
+        if best is None:
+            trial = Trial(**record, setting="", probability=0.0, held=False, rectangle=None, note="no candidate")
+        else:
+            setting, det = best
+            command = grasp_command(det.rectangle, frame, table_z)
+            if command is None:
+                outcome_held, note = False, "no depth at the detected grasp"
+            else:
+                if BACKEND_SETTING.get(setting) is not None:
+                    robot.reset(**scene, gripper=BACKEND_SETTING[setting])
+                outcome_held, note = robot.grasp(command).held, ""
+            trial = Trial(**record, setting=setting, probability=det.probability, held=outcome_held,
+                          rectangle=det.rectangle.corners.round(2).tolist(), note=note)  # fmt: skip
+        done.append(trial)
+        if len(frames) < keep_frames:
+            frames.append((frame.rgb, trial))
+        extra = "".join(f", {v}" for v in (trial.setting, trial.note) if v)
+        verdict = "held" if trial.held else "failed"
+        log(f"trial {number + 1}/{trials}: {obj['name']} ({obj['category']}) {verdict}{extra}")
+    return done, frames
+
+
+def _viable(robot, frame: RGBDFrame, background: RGBDFrame, table_z: float, scene: dict, robot_name: str,
+            rng: np.random.Generator) -> bool:  # fmt: skip
+    """Whether some hand-chosen grasp of this placement holds (each grasp a fresh try of the same scene)."""
+    from dlrobo_grasp.dataset import trial_order  # noqa: PLC0415
+    from dlrobo_grasp.search import candidates, object_mask  # noqa: PLC0415
+
+    try:
+        obj = object_mask(frame.rgb, background.rgb, frame.depth)
+    except BadInputError:
+        return False
+    for setting in SETTINGS.get(robot_name, ("pr2",)):
+        try:
+            rows = candidates(obj, frame.depth, frame.intrinsics.fx, setting)
+        except BadInputError:
+            continue
+        if BACKEND_SETTING.get(setting) is not None:
+            robot.reset(**scene, gripper=BACKEND_SETTING[setting])
+        for k in trial_order(rows, obj.mask, rng)[:VIABILITY_GRASPS]:
+            command = grasp_command(GraspRectangle.from_center(*rows[k]), frame, table_z)
+            if command is not None and robot.grasp(command).held:
+                return True
+    return False
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """95% Wilson score interval of a success rate."""
+    if n == 0:
+        return (float("nan"), float("nan"))
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return (float(centre - half), float(centre + half))
+
+
+def summary(trials: list[Trial], robot_name: str) -> dict:
+    """Success over the trials with a viable placement (the thesis's rate), with its 95% interval."""
+    counted = [t for t in trials if t.note != "not graspable"]
+    held = sum(t.held for t in counted)
+    low, high = wilson_interval(held, len(counted))
+    by_category: dict[str, list[bool]] = {}
+    for t in counted:
+        by_category.setdefault(t.category, []).append(t.held)
+    return {
+        "robot": robot_name,
+        "trials": len(counted),
+        "not_graspable": len(trials) - len(counted),
+        "success": held / len(counted) if counted else float("nan"),
+        "ci95": [low, high],
+        "thesis_success": THESIS_SUCCESS.get(robot_name),
+        "by_category": {c: {"trials": len(v), "success": float(np.mean(v))} for c, v in sorted(by_category.items())},
+        "settings": {s: sum(t.setting == s for t in trials) for s in SETTINGS.get(robot_name, ("pr2",))},
+        "rows": [t.__dict__ for t in trials],
+    }

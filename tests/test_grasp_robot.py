@@ -1,0 +1,104 @@
+"""`dlrobo grasp run`: detected rectangles become grasps in the robot's frame, executed by the simulated
+PR2 and Baxter (thesis sec. 2.8)."""
+
+import json
+
+import numpy as np
+import pytest
+
+from dlrobo.types import CameraIntrinsics, Pose, RGBDFrame
+from dlrobo_grasp.rectangles import GraspRectangle
+from dlrobo_grasp.robot import grasp_command, table_height, wilson_interval
+
+K = CameraIntrinsics.from_fov(640, 480, np.deg2rad(57.0))
+LOOK_DOWN = np.array([np.cos(np.pi / 4), 0.0, np.sin(np.pi / 4), 0.0])  # optical axis (x) turned to -z
+
+
+def top_view(box_top: float | None):
+    """A camera 0.75 m above a table top at z = 0.75, looking straight down; a 40 px box at the centre."""
+    depth = np.full((480, 640), 0.75, np.float32)
+    if box_top is not None:
+        depth[220:260, 300:340] = 1.5 - box_top
+    return RGBDFrame(np.zeros((480, 640, 3), np.uint8), depth, K, camera_pose=Pose(np.array([0.7, 0, 1.5]), LOOK_DOWN))
+
+
+def test_a_rectangle_becomes_a_top_down_grasp_in_the_robot_frame():
+    frame = top_view(0.79)
+    assert table_height(top_view(None)) == pytest.approx(0.75)
+    rect = GraspRectangle.from_center(319.5, 239.5, 0.0, 60, 20)  # opening axis along the image rows
+    command = grasp_command(rect, frame, 0.75)
+    x, y, z = command.pose.position
+    assert (x, y) == pytest.approx((0.7, 0.0), abs=2e-3)
+    assert z == pytest.approx(0.79 - 0.02)  # 2 cm below the highest point of the central third
+    assert command.opening_m == pytest.approx(60 * 0.71 / K.fx, rel=1e-6)  # pixels to metres at that depth
+    assert abs(np.sin(command.pose.yaw - (-np.pi / 2))) < 1e-9  # image right is world -y here
+    assert np.allclose(command.approach, [0, 0, -1])
+    low = grasp_command(rect, top_view(0.752), 0.75)  # a flat object: the fingertips stay 4 mm above the table
+    assert low.pose.position[2] == pytest.approx(0.754)
+    hole = top_view(0.79)
+    hole.depth[239, 319] = np.nan
+    assert grasp_command(rect, hole, 0.75) is None  # no depth at the grasp point
+
+
+def test_wilson_interval():
+    low, high = wilson_interval(84, 100)
+    assert low == pytest.approx(0.7564, abs=1e-3) and high == pytest.approx(0.9000, abs=1e-3)
+    assert np.isnan(wilson_interval(0, 0)[0])
+
+
+def _marker_grasp(robot):
+    """A frame of the library's first marker (a 2.3 cm thick capsule) and a grasp across it, 40 px open."""
+    from dlrobo_grasp.search import object_mask
+
+    marker = next(o for o in robot.object_catalogue() if o["name"] == "marker")["object_id"]
+    robot.reset(object_id=None)
+    background = robot.capture_rgbd()
+    robot.reset(object_id=marker, yaw=0.3, seed=1)
+    frame = robot.capture_rgbd()
+    v, u = np.nonzero(object_mask(frame.rgb, background.rgb, frame.depth).mask)
+    _, axes = np.linalg.eigh(np.cov(np.stack([u, v])))
+    across = np.arctan2(axes[1, 1], axes[0, 1]) + np.pi / 2  # the mask's long axis, turned a right angle
+    rect = GraspRectangle.from_center(u.mean(), v.mean(), across, 40, 20)
+    return marker, grasp_command(rect, frame, table_height(background))
+
+
+@pytest.mark.sapien
+def test_the_gripper_setting_decides_whether_a_thin_object_is_held():
+    from dlrobo.plugins import discover
+
+    registry = discover(env={})
+    with registry.create(registry.backends["pr2"]) as pr2:
+        _, command = _marker_grasp(pr2)
+        assert pr2.grasp(command).held  # the PR2's gripper closes fully
+    with registry.create(registry.backends["baxter"]) as baxter:
+        marker, command = _marker_grasp(baxter)
+        baxter.reset(object_id=marker, yaw=0.3, seed=1, gripper="wide")
+        assert not baxter.grasp(command).held  # the wide setting stops at 4 cm
+        baxter.reset(object_id=marker, yaw=0.3, seed=1, gripper="thin")
+        outcome = baxter.grasp(command)
+        assert outcome.held and outcome.sent.opening_m == pytest.approx(0.04)  # the thin one opens 4 cm
+        baxter.reset(object_id=None)
+        assert not baxter.grasp(command).held  # nothing on the table, nothing held
+        with pytest.raises(Exception, match="gripper setting"):
+            baxter.reset(object_id=marker, gripper="huge")
+
+
+@pytest.mark.sapien
+def test_grasp_run_through_the_cli(tmp_path):
+    from typer.testing import CliRunner
+
+    from dlrobo.cli import make_app
+    from dlrobo.plugins import discover
+
+    out = tmp_path / "run.json"
+    args = ["grasp", "run", "--robot", "baxter", "--trials", "2", "--objects", "2", "--seed", "3"]
+    result = CliRunner().invoke(make_app(discover(env={})), [*args, "--json", str(out), "--results", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    doc = json.loads(out.read_text())
+    assert doc["robot"] == "baxter" and doc["trials"] + doc["not_graspable"] == 2 and len(doc["rows"]) == 2
+    assert doc["thesis_success"] == 0.84 and 0.0 <= doc["success"] <= 1.0
+    for row in doc["rows"]:
+        assert row["setting"] in ("baxter-wide", "baxter-thin", "") and isinstance(row["held"], bool)
+    assert (tmp_path / "grasp-robot-baxter.png").read_bytes()[:4] == b"\x89PNG"
+    assert "thesis" in (tmp_path / "grasp-robot-baxter.md").read_text()
+    assert json.loads((tmp_path / "grasp-robot-baxter.json").read_text())["rows"] == doc["rows"]
