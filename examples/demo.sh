@@ -22,6 +22,9 @@ for setting in baxter-wide baxter-thin; do
     --background plugins/grasp/models/sample_background.png --gripper "$setting" --score-map "$OUT/grasp_scores_$setting.png"
 done
 
+echo "== grasp: the simulated PR2 executes detected grasps on objects new to the detector (sec. 2.8's protocol)"
+$DLROBO grasp run --robot pr2 --trials 3 --objects 3 --json "$OUT/grasp_run.json"
+
 echo "== avoid: obstacle map of a shipped frame, belief propagation as spiking neurons on the chip emulator"
 $DLROBO avoid detect plugins/avoid/models/sample_frame.png --compute neurochip --png "$OUT/avoid_detect.png" --json "$OUT/avoid_detect.json"
 

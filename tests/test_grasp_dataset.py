@@ -88,6 +88,11 @@ def test_train_and_detect_through_the_cli(tiny, tmp_path):
     assert result.exit_code == 0, result.output
     card = json.loads(model.with_suffix(".json").read_text())
     assert card["cases"] > 0 and card["small"]["hidden"] == [50, 50] and card["large"]["hidden"] == [200, 200]
+    both = tmp_path / "both"
+    result = runner.invoke(app, ["grasp", "train", str(tiny), str(both), "--iterations", "1", "--also", str(tiny)])
+    assert result.exit_code == 0, result.output
+    doubled = json.loads(both.with_suffix(".json").read_text())
+    assert doubled["data"] == [str(tiny), str(tiny)] and doubled["cases"] == 2 * card["cases"]
     image = cornell.scan(tiny).images[0]
     depth = tmp_path / "depth.png"
     cv2.imwrite(str(depth), depth_to_mm(cornell.read_pcd(image.pcd)[..., 2]))
@@ -199,3 +204,26 @@ def test_the_trial_judge_replays_the_labelling_trials(tiny, tmp_path):
                 assert judge.executes(image.number, rect) == label
     (tmp_path / "manifest.json").write_text("{not json")
     assert gd.TrialJudge.for_data(tmp_path) is None and gd.TrialJudge.for_data(tmp_path / "absent") is None
+
+
+def test_varied_viewpoints_span_the_robots_head_cameras():
+    rng = np.random.default_rng(0)
+    views = [gd.viewpoint(rng) for _ in range(400)]
+    distance = np.array([np.linalg.norm(eye - target) for eye, target in views])
+    elevation = np.degrees([np.arcsin((eye - target)[2] / np.linalg.norm(eye - target)) for eye, target in views])
+    assert distance.min() >= 0.55 and distance.max() <= 1.05 and np.ptp(distance) > 0.4
+    assert elevation.min() >= 40 and elevation.max() <= 70
+    pr2, baxter = np.hypot(0.65, 0.6), np.hypot(0.6, 0.8)  # the backends' head cameras, from the workspace centre
+    assert distance.min() < pr2 < baxter < distance.max()
+    assert all(eye[0] < target[0] for eye, target in views)  # from the robot's side of the table
+
+
+def test_a_dataset_resumes_only_with_its_own_viewpoints(tmp_path):
+    (tmp_path / "records.jsonl").write_text(json.dumps({"index": 0, "viewpoints": "fixed", "skipped": "x"}) + "\n")
+    with pytest.raises(Exception, match="fixed viewpoints"):
+        gd.generate(tmp_path, preset="tiny", viewpoints="varied")
+    with pytest.raises(Exception, match="viewpoints must be one of"):
+        gd.generate(tmp_path, preset="tiny", viewpoints="sideways")
+    (tmp_path / "manifest.json").write_text(json.dumps({"format": gd.FORMAT, "seed": 4, "viewpoints": "varied"}))
+    judge = gd.TrialJudge.for_data(tmp_path)
+    assert (judge.seed, judge.viewpoints) == (4, "varied")

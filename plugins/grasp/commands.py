@@ -20,8 +20,11 @@ from dlrobo_grasp.training import FOCAL_PX, TRAIN_PER_LABEL, DetectorPair, finge
 console = Console(stderr=True)
 
 
-def train(data: Path, out: Path, regulariser: str, iterations: int) -> Path:
+def train(data: Path, out: Path, regulariser: str, iterations: int, also: list[Path] | None = None) -> Path:
+    """Train the pair on `data` and the datasets `also`, their images one list in that order."""
     index = cornell.scan(data)
+    for extra in also or []:
+        index = cornell.CornellIndex(index.images + cornell.scan(extra).images)
     start = time.perf_counter()
     labelled = load_cases(index)
     cases = labelled.capped()
@@ -33,7 +36,7 @@ def train(data: Path, out: Path, regulariser: str, iterations: int) -> Path:
     pair = train_pair(cases, regulariser=regulariser, iterations=iterations)
     card = {
         "command": command_line(),
-        "data": str(data),
+        "data": [str(d) for d in (data, *(also or []))],
         "data_fingerprint": fingerprint(index),
         "regulariser": regulariser,
         "cases": int(len(cases.labels)),
@@ -241,7 +244,8 @@ def run_robot(robot, robot_name: str, model: Path, trials: int, objects: int, se
     pair = DetectorPair.load(model)
     start = time.perf_counter()
     done, frames = run_trials(robot, pair, robot_name, trials, objects, seed, log=console.print, keep_frames=6)
-    result = {**summary(done, robot_name), "seed": seed, "objects": objects, "model": str(model),
+    shown = model.resolve().relative_to(Path.cwd()) if model.resolve().is_relative_to(Path.cwd()) else model
+    result = {**summary(done, robot_name), "seed": seed, "objects": objects, "model": str(shown),
               "seconds": time.perf_counter() - start, "command": command_line()}  # fmt: skip
     if json_out:
         atomic_write_json(json_out, result)
@@ -253,7 +257,8 @@ def run_robot(robot, robot_name: str, model: Path, trials: int, objects: int, se
     low, high = result["ci95"]
     thesis = result["thesis_success"]
     console.print(
-        f"{robot_name}: {sum(t.held for t in done)} of {len(done)} grasps held ({result['success']:.0%}, 95% "
-        f"{low:.0%}-{high:.0%})" + (f"; thesis {thesis:.0%} on the real robot" if thesis else "")
+        f"{robot_name}: {sum(t.held for t in done)} of {result['trials']} grasps held ({result['success']:.0%}, 95% "
+        f"{low:.0%}-{high:.0%}; {result['not_graspable']} trials not graspable)"
+        + (f"; thesis {thesis:.0%} on the real robot" if thesis else "")
     )
     return result

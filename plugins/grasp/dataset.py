@@ -31,8 +31,9 @@ from dlrobo_grasp import cornell
 from dlrobo_grasp.rectangles import GraspRectangle
 from dlrobo_grasp.robot import top_down_grasp
 
-FORMAT, VERSION = "dlrobo-grasp-dataset", 2
-PRESETS = {"cornell": 1000, "small": 200, "tiny": 3}
+FORMAT, VERSION = "dlrobo-grasp-dataset", 3
+PRESETS = {"cornell": 1000, "medium": 500, "small": 200, "tiny": 3}
+VIEWPOINTS = ("fixed", "varied")
 MAX_TRIALS, MAX_POSITIVES, MAX_NEGATIVES, NEIGHBOURS = 96, 24, 12, 3
 NEIGHBOUR_PX, NEIGHBOUR_RAD = 15.0, np.radians(16.0)  # one lattice step (10 px, diagonals 14) and 15 deg
 _STATE: dict = {}
@@ -82,12 +83,27 @@ def _neighbours(rows: np.ndarray, k: int, tried: np.ndarray, rng: np.random.Gene
     return rng.permutation(near)[:NEIGHBOURS]
 
 
-def _scene(index: int, seed: int):
+def viewpoint(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """(eye, target) of a varied viewpoint (table frame): the camera 0.55 to 1.05 m from a point up to 8 cm
+    from the table's centre, 40 to 70 deg above the table, within 35 deg of straight ahead; this spans the
+    dataset's fixed view (0.59 m, 62 deg) and the PR2's and Baxter's head cameras (0.88 m at 43 deg,
+    1.0 m at 53 deg)."""
+    distance, elevation = rng.uniform(0.55, 1.05), np.deg2rad(rng.uniform(40.0, 70.0))
+    azimuth = np.deg2rad(rng.uniform(-35.0, 35.0))
+    target = np.array([rng.uniform(-0.08, 0.08), rng.uniform(-0.08, 0.08), 0.0])
+    ahead = np.array([-np.cos(elevation) * np.cos(azimuth), -np.cos(elevation) * np.sin(azimuth), np.sin(elevation)])
+    return target + distance * ahead, target
+
+
+def _scene(index: int, seed: int, viewpoints: str = "fixed"):
     """(world, object, placement, frame, noisy depth, rng) of image `index`: the recipe of the module
-    docstring, shared by the generation and by `TrialJudge`."""
-    from dlrobo_sapien.grasping import GraspWorld, Placement  # noqa: PLC0415
+    docstring, shared by the generation and by `TrialJudge`. `viewpoints`: "fixed" (the dataset camera)
+    or "varied" (`viewpoint`, drawn after the object and its placement)."""
+    from dlrobo_sapien.grasping import DATASET_CAMERA_EYE, GraspWorld, Placement  # noqa: PLC0415
     from dlrobo_sapien.objects import library  # noqa: PLC0415
 
+    if viewpoints not in VIEWPOINTS:
+        raise BadInputError(f"viewpoints must be one of {', '.join(VIEWPOINTS)}, got {viewpoints!r}")
     if "world" not in _STATE:
         _STATE["world"], _STATE["library"] = GraspWorld(), library(0)
     world, lib = _STATE["world"], _STATE["library"]
@@ -96,6 +112,7 @@ def _scene(index: int, seed: int):
     placement = Placement(
         float(rng.uniform(-0.05, 0.05)), float(rng.uniform(-0.05, 0.05)), float(rng.uniform(0, 2 * np.pi))
     )
+    world.look(*(viewpoint(rng) if viewpoints == "varied" else (DATASET_CAMERA_EYE, (0.0, 0.0, 0.0))))
     frame, noisy = world.render(spec, placement, rng)
     return world, spec, placement, frame, noisy, rng
 
@@ -105,8 +122,8 @@ class TrialJudge:
     grasp trial that labelled it, on the very scene of the image (the simulated counterpart of the
     thesis's robot experiments, sec. 2.8). `for_data` gives None for any other directory (real Cornell)."""
 
-    def __init__(self, seed: int) -> None:
-        self.seed = seed
+    def __init__(self, seed: int, viewpoints: str = "fixed") -> None:
+        self.seed, self.viewpoints = seed, viewpoints
         self._image: tuple[int, tuple] | None = None
 
     @classmethod
@@ -117,12 +134,12 @@ class TrialJudge:
             return None
         if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
             return None
-        return cls(int(manifest.get("seed", 0)))
+        return cls(int(manifest.get("seed", 0)), str(manifest.get("viewpoints", "fixed")))
 
     def executes(self, index: int, rect: GraspRectangle) -> bool:
         """Whether the gripper, sent to `rect` in image `index`, lifts the object and holds it."""
         if self._image is None or self._image[0] != index:
-            self._image = (index, _scene(index, self.seed))
+            self._image = (index, _scene(index, self.seed, self.viewpoints))
         world, spec, placement, frame, _, _ = self._image[1]
         cx, cy = rect.center
         grasp = _grasp_of(np.array([cx, cy, rect.angle, rect.opening, rect.jaw]), frame.depth, frame.intrinsics,
@@ -130,14 +147,15 @@ class TrialJudge:
         return grasp is not None and world.trial(spec, placement, grasp)
 
 
-def _render_one(job: tuple[int, int, str]) -> dict:
-    index, seed, out = job
+def _render_one(job: tuple[int, int, str, str]) -> dict:
+    index, seed, out, viewpoints = job
     from dlrobo_grasp.search import candidates, object_mask  # noqa: PLC0415
     from dlrobo_sapien.grasping import camera_points  # noqa: PLC0415
 
-    world, spec, placement, frame, noisy, rng = _scene(index, seed)
+    world, spec, placement, frame, noisy, rng = _scene(index, seed, viewpoints)
     background, _ = world.render(None, placement, rng)
-    record = {"index": index, "object_id": spec.object_id, "category": spec.category, "name": spec.name}
+    record = {"index": index, "object_id": spec.object_id, "category": spec.category, "name": spec.name,
+              "viewpoints": viewpoints}  # fmt: skip
     try:
         obj = object_mask(frame.rgb, background.rgb)
         rows = candidates(obj, frame.depth, frame.intrinsics.fx, "pr2")
@@ -180,17 +198,24 @@ def generate(
     seed: int = 0,
     workers: int = 1,
     progress: Callable[[int, int], None] | None = None,
+    viewpoints: str = "fixed",
 ) -> dict:
     if preset not in PRESETS:
         raise BadInputError(f"unknown preset {preset!r}; choose from {', '.join(PRESETS)}")
+    if viewpoints not in VIEWPOINTS:
+        raise BadInputError(f"viewpoints must be one of {', '.join(VIEWPOINTS)}, got {viewpoints!r}")
     out = Path(out)
     total = PRESETS[preset]
     out.mkdir(parents=True, exist_ok=True)
     with RecordLog(out / "records.jsonl") as log:
         done = log.load(lambda r: "skipped" in r or (out / f"pcd{int(r['index']):04d}r.png").exists())
+        other = {r.get("viewpoints", "fixed") for r in done.values()} - {viewpoints}
+        if other:
+            raise BadInputError(f"{out} holds images with {other.pop()} viewpoints; resume it with the same setting")
         if progress:
             progress(len(done), total)
-        for rec in map_jobs(_render_one, [(i, seed, str(out)) for i in range(total) if i not in done], workers):
+        jobs = [(i, seed, str(out), viewpoints) for i in range(total) if i not in done]
+        for rec in map_jobs(_render_one, jobs, workers):
             log.append(rec)
             done[rec["index"]] = rec
             if progress:
@@ -205,6 +230,7 @@ def generate(
         "format": FORMAT,
         "version": VERSION,
         "preset": preset,
+        "viewpoints": viewpoints,
         "seed": seed,
         "images": kept,
         "skipped": [done[i] for i in range(total) if "skipped" in done[i]],

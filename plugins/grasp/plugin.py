@@ -35,8 +35,14 @@ class Regulariser(StrEnum):
 
 class Preset(StrEnum):
     cornell = "cornell"
+    medium = "medium"
     small = "small"
     tiny = "tiny"
+
+
+class Viewpoints(StrEnum):
+    fixed = "fixed"
+    varied = "varied"
 
 
 class GraspTask(Task):
@@ -51,7 +57,12 @@ class GraspTask(Task):
         @dataset.command("generate")
         def generate(
             out: Annotated[Path, typer.Argument(help="Output directory (Cornell format plus a manifest).")],
-            preset: Annotated[Preset, typer.Option(help="Images: cornell 1000, small 200, tiny 3.")] = Preset.cornell,
+            preset: Annotated[
+                Preset, typer.Option(help="Images: cornell 1000, medium 500, small 200, tiny 3.")
+            ] = Preset.cornell,
+            viewpoints: Annotated[
+                Viewpoints, typer.Option(help="Camera: the fixed dataset view, or varied per image (0.55-1.05 m).")
+            ] = Viewpoints.fixed,
             seed: Annotated[int, typer.Option(help="Random seed; the same seed gives the same data.")] = 0,
             workers: Annotated[int, typer.Option(help="Rendering processes.")] = 1,
         ) -> None:
@@ -65,7 +76,12 @@ class GraspTask(Task):
             with Progress(console=console) as bar:
                 task = bar.add_task("render and grasp", total=1.0)
                 manifest = render(
-                    out, preset.value, seed, workers, lambda done, total: bar.update(task, completed=done / total)
+                    out,
+                    preset.value,
+                    seed,
+                    workers,
+                    lambda done, total: bar.update(task, completed=done / total),
+                    viewpoints.value,
                 )
             console.print(
                 f"wrote {len(manifest['images'])} images to {out} ({manifest['positives']} positive and "
@@ -80,11 +96,14 @@ class GraspTask(Task):
                 Regulariser, typer.Option(help="First-layer regulariser (sec. 2.5).")
             ] = Regulariser.group_l0_max,
             iterations: Annotated[int, typer.Option(help="L-BFGS iterations per phase.")] = 200,
+            also: Annotated[
+                list[Path] | None, typer.Option(help="Another dataset to train on as well (repeatable).")
+            ] = None,
         ) -> None:
             """Pre-train (sparse auto-encoder) and fine-tune the 50- and 200-unit networks."""
             from dlrobo_grasp.commands import train as run_training  # noqa: PLC0415
 
-            run_training(data, out, regulariser.value, iterations)
+            run_training(data, out, regulariser.value, iterations, also)
 
         @app.command("detect")
         def detect(

@@ -26,6 +26,7 @@ from dlrobo_sapien.scene import KinectCamera, look_at, new_scene
 GRIPPER_MAX_OPENING_M = 0.08
 FINGER_HALF = (0.01, 0.005, 0.03)  # half sizes: along the palm, across (jaw thickness), height
 KINECT_BASELINE_M, KINECT_DISPARITY_STEP = 0.075, 1 / 8
+DATASET_CAMERA_EYE = (-0.28, 0.0, 0.52)  # the fixed viewpoint of the datasets: 0.59 m away, 62 deg down
 
 
 @dataclass(frozen=True)
@@ -74,7 +75,7 @@ def _add_collision(builder, part: Part, pose: sapien.Pose, material, density: fl
 class GraspWorld:
     """One render scene, reused for every image of a process, and a fresh physics scene per grasp trial."""
 
-    def __init__(self, camera_eye=(-0.28, 0.0, 0.52), camera_target=(0.0, 0.0, 0.0)) -> None:
+    def __init__(self, camera_eye=DATASET_CAMERA_EYE, camera_target=(0.0, 0.0, 0.0)) -> None:
         """The camera looks from `camera_eye` at `camera_target` (table frame: the table top at z = 0,
         objects placed around the origin); the default is the dataset's camera, about 0.6 m away."""
         self.render_scene = new_scene()
@@ -88,6 +89,10 @@ class GraspWorld:
         pose = look_at(np.array(camera_eye, dtype=float), np.array(camera_target, dtype=float))
         self.camera = KinectCamera(self.render_scene, pose, name="kinect")
         self._meshes = tempfile.TemporaryDirectory(prefix="dlrobo-objects-")
+
+    def look(self, eye, target=(0.0, 0.0, 0.0)) -> None:
+        """Move the camera to `eye`, looking at `target` (table frame)."""
+        self.camera.move(look_at(np.array(eye, dtype=float), np.array(target, dtype=float)))
 
     # -- rendering ----------------------------------------------------------------------------------
     def _mesh_file(self, spec: ObjectSpec) -> Path:

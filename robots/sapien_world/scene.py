@@ -94,6 +94,11 @@ class KinectCamera:
         self._camera = self.scene.add_camera(self.name, self.width, self.height, fov_y, KINECT_NEAR_M, KINECT_FAR_M)
         self._camera.set_entity_pose(to_sapien(self.pose))
 
+    def move(self, pose: Pose) -> None:
+        """Put the camera at `pose` (world frame)."""
+        self.pose = pose
+        self._camera.set_entity_pose(to_sapien(pose))
+
     def capture(self) -> RGBDFrame:
         self.scene.update_render()
         self._camera.take_picture()
