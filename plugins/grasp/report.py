@@ -112,19 +112,26 @@ def features_png(features: dict) -> bytes:
     return _png(fig)
 
 
-def detections_png(examples: list) -> bytes:
-    import cv2  # noqa: PLC0415
+def _panels(height: float):
+    """A 2 x 3 figure of picture panels without axes: (figure, the six axes)."""
     import matplotlib  # noqa: PLC0415
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt  # noqa: PLC0415
 
-    from dlrobo_grasp import cornell  # noqa: PLC0415
-
-    fig, axes = plt.subplots(2, 3, figsize=(10, 5.5))
+    fig, axes = plt.subplots(2, 3, figsize=(10, height))
     for ax in axes.ravel():
         ax.axis("off")
-    for ax, (image, rect) in zip(axes.ravel(), examples, strict=False):
+    return fig, axes.ravel()
+
+
+def detections_png(examples: list) -> bytes:
+    import cv2  # noqa: PLC0415
+
+    from dlrobo_grasp import cornell  # noqa: PLC0415
+
+    fig, axes = _panels(5.5)
+    for ax, (image, rect) in zip(axes, examples, strict=False):
         bgr = cv2.imread(str(image.rgb))
         truths = cornell.read_rectangles(image.cpos).rectangles
         for truth in truths:
@@ -203,15 +210,9 @@ def _robot_md(result: dict) -> str:
 def robot_png(frames: list) -> bytes:
     """Executed detections: each frame zoomed on its rectangle, green when the object was held."""
     import cv2  # noqa: PLC0415
-    import matplotlib  # noqa: PLC0415
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt  # noqa: PLC0415
-
-    fig, axes = plt.subplots(2, 3, figsize=(10, 6))
-    for ax in axes.ravel():
-        ax.axis("off")
-    for ax, (rgb, trial) in zip(axes.ravel(), frames, strict=False):
+    fig, axes = _panels(6.0)
+    for ax, (rgb, trial) in zip(axes, frames, strict=False):
         img = np.ascontiguousarray(rgb.copy())
         if trial.rectangle is not None:
             pts = np.array(trial.rectangle, np.int32)
