@@ -130,7 +130,7 @@ class SapienTabletopBackend(Backend):
         return GraspOutcome(sent, bool(self.world.trial(s["spec"], s["placement"], grasp, closed_m=closed)))
 
     def _send(self, command: Any) -> None:
-        if isinstance(command, GraspCommand):
-            self.last_grasp = self._grasp(command)
+        if isinstance(command, GraspCommand):  # act() executes it too; grasp() also says how it went
+            self._grasp(command)
             return
         super()._send(command)
