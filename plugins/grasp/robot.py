@@ -113,7 +113,6 @@ def run_trials(robot, pair, robot_name: str, trials: int, objects: int, seed: in
     """Run `trials` grasp trials over `objects` objects on a connected robot backend; returns the trials and
     up to `keep_frames` (frame, trial) pairs for pictures."""
     from dlrobo_grasp.detector import detect_two_stage  # noqa: PLC0415
-    from dlrobo_grasp.search import candidates, object_mask  # noqa: PLC0415
 
     if trials < 1 or objects < 1:
         raise BadInputError("--trials and --objects must be at least 1")
@@ -134,7 +133,8 @@ def run_trials(robot, pair, robot_name: str, trials: int, objects: int, seed: in
             scene = {"object_id": obj["object_id"], "x": float(x), "y": float(y), "yaw": yaw, "seed": noise}
             robot.reset(**scene)
             frame = robot.capture_rgbd()
-            if _viable(robot, frame, background, table_z, scene, robot_name, rng):
+            mask, searched = _candidates(frame, background, robot_name)
+            if _viable(robot, frame, mask, searched, table_z, scene, rng):
                 break
         else:
             trial = Trial(**record, setting="", probability=0.0, held=False, rectangle=None, note="not graspable")
@@ -143,11 +143,7 @@ def run_trials(robot, pair, robot_name: str, trials: int, objects: int, seed: in
             continue
         focal_px = frame.intrinsics.fx
         best = None
-        for setting in SETTINGS.get(robot_name, ("pr2",)):
-            try:
-                rows = candidates(object_mask(frame.rgb, background.rgb, frame.depth), frame.depth, focal_px, setting)
-            except BadInputError:
-                continue  # nothing fits this gripper setting here
+        for setting, rows in searched.items():
             det = detect_two_stage(pair.small, pair.large, pair.scaler, frame.rgb, frame.depth, rows, focal_px)
             if best is None or det.probability > best[1].probability:
                 best = (setting, det)
@@ -173,24 +169,38 @@ def run_trials(robot, pair, robot_name: str, trials: int, objects: int, seed: in
     return done, frames
 
 
-def _viable(robot, frame: RGBDFrame, background: RGBDFrame, table_z: float, scene: dict, robot_name: str,
-            rng: np.random.Generator) -> bool:  # fmt: skip
-    """Whether some hand-chosen grasp of this placement holds (each grasp a fresh try of the same scene)."""
-    from dlrobo_grasp.dataset import trial_order  # noqa: PLC0415
+def settings_of(robot_name: str) -> tuple[str, ...]:
+    """The search spaces a robot tries (a third-party robot: the PR2's)."""
+    return SETTINGS.get(robot_name, ("pr2",))
+
+
+def _candidates(frame: RGBDFrame, background: RGBDFrame, robot_name: str) -> tuple[np.ndarray | None, dict]:
+    """(the object's mask, the candidate rows of each gripper setting that has any); (None, {}) without an
+    object."""
     from dlrobo_grasp.search import candidates, object_mask  # noqa: PLC0415
 
     try:
         obj = object_mask(frame.rgb, background.rgb, frame.depth)
     except BadInputError:
-        return False
-    for setting in SETTINGS.get(robot_name, ("pr2",)):
+        return None, {}
+    found = {}
+    for setting in settings_of(robot_name):
         try:
-            rows = candidates(obj, frame.depth, frame.intrinsics.fx, setting)
+            found[setting] = candidates(obj, frame.depth, frame.intrinsics.fx, setting)
         except BadInputError:
-            continue
+            continue  # nothing fits this gripper setting here
+    return obj.mask, found
+
+
+def _viable(robot, frame: RGBDFrame, mask, searched: dict, table_z: float, scene: dict,
+            rng: np.random.Generator) -> bool:  # fmt: skip
+    """Whether some hand-chosen grasp of this placement holds (each grasp a fresh try of the same scene)."""
+    from dlrobo_grasp.dataset import trial_order  # noqa: PLC0415
+
+    for setting, rows in searched.items():
         if BACKEND_SETTING.get(setting) is not None:
             robot.reset(**scene, gripper=BACKEND_SETTING[setting])
-        for k in trial_order(rows, obj.mask, rng)[:VIABILITY_GRASPS]:
+        for k in trial_order(rows, mask, rng)[:VIABILITY_GRASPS]:
             command = grasp_command(GraspRectangle.from_center(*rows[k]), frame, table_z)
             if command is not None and robot.grasp(command).held:
                 return True
@@ -223,6 +233,6 @@ def summary(trials: list[Trial], robot_name: str) -> dict:
         "ci95": [low, high],
         "thesis_success": THESIS_SUCCESS.get(robot_name),
         "by_category": {c: {"trials": len(v), "success": float(np.mean(v))} for c, v in sorted(by_category.items())},
-        "settings": {s: sum(t.setting == s for t in trials) for s in SETTINGS.get(robot_name, ("pr2",))},
+        "settings": {s: sum(t.setting == s for t in trials) for s in settings_of(robot_name)},
         "rows": [t.__dict__ for t in trials],
     }
