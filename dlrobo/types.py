@@ -159,6 +159,19 @@ class GraspOutcome:
 
 
 @dataclass(frozen=True)
+class CutProgress:
+    """How far the item at a cutting station is cut: what an experimenter sees when judging a cut, not a
+    sensor a controller reads. Severed: cut to within 1 mm of the board (the rest parts as the knife lands)."""
+
+    cut_m: float
+    height_m: float
+
+    @property
+    def severed(self) -> bool:
+        return self.cut_m >= self.height_m - 1e-3
+
+
+@dataclass(frozen=True)
 class EndEffectorWrench:
     """A Cartesian force (N) and torque (N·m) at the end effector, in the robot's base frame."""
 

@@ -31,6 +31,9 @@ $DLROBO avoid detect plugins/avoid/models/sample_frame.png --compute neurochip -
 echo "== cut: the shipped DeepMPC model predicts 0.5 s of a held-out simulated PR2 cut from its past and future forces"
 $DLROBO cut predict --png "$OUT/cut_predict.png" --json "$OUT/cut_predict.json"
 
+echo "== cut: DeepMPC cuts a potato on the simulated PR2 (optimisation process + 1 kHz control process, real time)"
+$DLROBO cut run --material potato --png "$OUT/cut_run.png" --json "$OUT/cut_run.json"
+
 echo "== composition check: a task refuses a backend that lacks what it needs (exit 2 expected)"
 if $DLROBO avoid fly --robot pr2; then echo "unexpected success" >&2; exit 1; else test $? -eq 2; fi
 

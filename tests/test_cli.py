@@ -99,13 +99,7 @@ def test_fitting_backends_come_from_capabilities_not_names():
     assert result.exit_code == 2 and "spiking_compute" in result.stderr and "No installed backend fits" in result.stderr
 
 
-@pytest.mark.parametrize(
-    "args",
-    [
-        ["cut", "run", "--robot", "pr2"],
-        ["avoid", "fly"],
-    ],
-)
+@pytest.mark.parametrize("args", [["avoid", "fly"]])
 def test_unbuilt_commands_say_so_in_one_line_and_exit_3(real_app, args):
     result = runner.invoke(real_app, args)
     assert result.exit_code == 3

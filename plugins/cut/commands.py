@@ -151,3 +151,102 @@ def _plot(cut, predicted: np.ndarray, first: int, png: Path, result: dict) -> No
     fig.savefig(buffer, format="png", dpi=90)
     plt.close(fig)
     atomic_write_bytes(png, buffer.getvalue())
+
+
+def _cutting_backend(robot: str, materials: Path | None):
+    from dlrobo.compose import open_backend  # noqa: PLC0415
+
+    backend = open_backend(robot, ("force_control",), command="dlrobo cut run",
+                           materials_file=str(materials) if materials else None)  # fmt: skip
+    backend.connect()
+    if getattr(backend, "library", None) is None:
+        raise BadInputError(f"backend {robot} publishes no material library (its `library`), so it cannot cut")
+    return backend
+
+
+def run(robot: str, material: str, knife: str, temperature: float | None, controller: str, model: Path,
+        clock: str, iterations_per_sample: int, seconds: float, materials: Path | None, png: Path | None,
+        json_out: Path | None) -> dict:  # fmt: skip
+    """One cut on the robot: DeepMPC (two processes) or a stiffness controller."""
+    from dlrobo_cut.collect import tune  # noqa: PLC0415
+    from dlrobo_cut.controllers import FIXED  # noqa: PLC0415
+    from dlrobo_cut.mpc import ControlLoop  # noqa: PLC0415
+    from dlrobo_cut.training import load_model  # noqa: PLC0415
+
+    if seconds <= 0 or iterations_per_sample < 1:
+        raise BadInputError("--seconds must be positive and --iterations-per-sample at least 1")
+    if controller == "deepmpc":
+        load_model(model)  # a missing or corrupt model is one clear error before anything starts
+    backend = _cutting_backend(robot, materials)
+    try:
+        loop = ControlLoop(backend, seconds)
+        scene = {"material": material, "knife": knife, "temperature_c": temperature}
+        if controller == "tuned":
+            params = tune(backend, material, seconds)
+        backend.reset(**scene)
+        if controller == "deepmpc":
+            result = loop.deepmpc(str(model), material, clock=clock, iterations_per_sample=iterations_per_sample)
+        else:
+            result = loop.stiffness(FIXED if controller == "generic" else params, material, controller)
+    finally:
+        backend.close()
+    summary = {**result.summary(), "knife": knife, "temperature_c": temperature, "clock": clock,
+               "command": command_line()}  # fmt: skip
+    if png is not None:
+        _plot_run(result, png)
+        summary["png"] = str(png)
+    if json_out is not None:
+        atomic_write_json(json_out, summary)
+    return summary
+
+
+def _plot_run(result, png: Path) -> None:
+    import io  # noqa: PLC0415
+
+    import matplotlib  # noqa: PLC0415
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt  # noqa: PLC0415
+
+    t = np.arange(len(result.position)) / 100
+    fig, axes = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
+    axes[0].plot(t, result.position[:, 0] * 100, label="X (sawing)")
+    axes[0].plot(t, result.position[:, 2] * 100, label="Z (vertical)")
+    axes[0].set_ylabel("knife position cm")
+    axes[0].legend(fontsize=8)
+    axes[1].plot(t, result.force[:, 0], label="F_x")
+    axes[1].plot(t, result.force[:, 2], label="F_z")
+    axes[1].set_ylabel("force sent N")
+    axes[1].set_xlabel("time s")
+    axes[1].legend(fontsize=8)
+    fig.suptitle(f"{result.controller} cutting {result.material}: {result.rate_cm_s:.2f} cm/s"
+                 + (" (through)" if result.through else " (not through)"))  # fmt: skip
+    fig.tight_layout()
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=90)
+    plt.close(fig)
+    atomic_write_bytes(png, buffer.getvalue())
+
+
+def rates(robot: str, model: Path, materials: list[str] | None, trials: int, seed: int, seconds: float,
+          variety: bool, iterations_per_sample: int, results: Path, json_out: Path | None) -> dict:  # fmt: skip
+    from dlrobo_cut import rates as experiment  # noqa: PLC0415
+    from dlrobo_cut.training import load_model  # noqa: PLC0415
+
+    if trials < 1 or seconds <= 0:
+        raise BadInputError("--trials must be at least 1 and --seconds positive")
+    load_model(model)
+    backend = _cutting_backend(robot, None)
+    try:
+        known = backend.library[0]
+        chosen = tuple(materials or experiment.MATERIALS)
+        unknown = [m for m in chosen if m not in known]
+        if unknown:
+            raise BadInputError(f"unknown material(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
+        table = experiment.measure(backend, model, chosen, trials, seed, seconds, variety,
+                                   iterations_per_sample=iterations_per_sample, log=console.print)  # fmt: skip
+    finally:
+        backend.close()
+    paths = experiment.write(table, results, command_line(), json_out)
+    console.print("wrote " + ", ".join(str(p) for p in paths))
+    return table

@@ -13,7 +13,6 @@ from typing import Annotated
 import typer
 
 from dlrobo.compose import open_backend, registry_of
-from dlrobo.errors import not_built
 from dlrobo.task import Task
 
 ISSUE = 4
@@ -25,6 +24,17 @@ SAMPLE_CUT = MODELS / "sample_cut.npz"
 class Preset(StrEnum):
     thesis = "thesis"
     tiny = "tiny"
+
+
+class Controller(StrEnum):
+    deepmpc = "deepmpc"
+    generic = "generic"
+    tuned = "tuned"
+
+
+class Clock(StrEnum):
+    real = "real"
+    lockstep = "lockstep"
 
 
 class CutTask(Task):
@@ -104,9 +114,59 @@ class CutTask(Task):
             ctx: typer.Context,
             robot: Annotated[str, typer.Option(help="Backend with force control.")] = "pr2",
             material: Annotated[str, typer.Option(help="Material to cut.")] = "potato",
+            knife: Annotated[str, typer.Option(help="Knife in the gripper.")] = "paring",
+            temperature: Annotated[
+                float | None, typer.Option(help="Item temperature, C (default: the material's).")
+            ] = (None),
+            controller: Annotated[Controller, typer.Option(help="deepmpc, or a stiffness baseline.")] = (
+                Controller.deepmpc
+            ),
+            model: Annotated[Path | None, typer.Option(help="A trained DeepMPC model (default: the shipped one).")] = (
+                None
+            ),
+            clock: Annotated[
+                Clock, typer.Option(help="real: 1 kHz paced to the wall clock; lockstep: reproducible.")
+            ] = (Clock.real),
+            iterations_per_sample: Annotated[int, typer.Option(help="Lockstep: AdaGrad steps per 10 ms.")] = 6,
+            seconds: Annotated[float, typer.Option(help="Longest cut, s.")] = 10.0,
+            materials: Annotated[Path | None, typer.Option(help="TOML file of extra materials and knives.")] = None,
+            png: Annotated[Path | None, typer.Option(help="Plot the cut (positions, forces).")] = None,
+            json_out: Annotated[Path | None, typer.Option("--json", help="Write the result as JSON.")] = None,
         ) -> None:
             """Cut with DeepMPC: a 1 kHz control process and an optimisation process."""
             open_backend(robot, self.needs["robot"], command="dlrobo cut run", registry=registry_of(ctx))
-            raise not_built("cut run", ISSUE)
+            from dlrobo_cut import commands  # noqa: PLC0415
+
+            r = commands.run(robot, material, knife, temperature, controller.value, model or SHIPPED_MODEL, clock.value,
+                             iterations_per_sample, seconds, materials, png, json_out)  # fmt: skip
+            extra = f", optimiser {r['optimiser_hz']:.0f} Hz" if r.get("optimiser_hz") else ""
+            missed = f", {r['missed_deadlines']} control deadlines missed" if clock == Clock.real else ""
+            typer.echo(
+                f"{r['controller']} cut {material}: {100 * r['depth_m']:.1f} cm in {r['seconds']:.2f} s, "
+                f"{r['rate_cm_s']:.2f} cm/s, {'through' if r['through'] else 'not through'}{extra}{missed}"
+            )
+
+        @app.command("rates")
+        def rates(
+            ctx: typer.Context,
+            robot: Annotated[str, typer.Option(help="Backend with force control.")] = "pr2",
+            model: Annotated[Path | None, typer.Option(help="A trained DeepMPC model (default: the shipped one).")] = (
+                None
+            ),
+            material: Annotated[list[str] | None, typer.Option(help="Materials (repeatable; default: ten).")] = None,
+            trials: Annotated[int, typer.Option(help="Items per material and controller.")] = 3,
+            seed: Annotated[int, typer.Option(help="Seed of the items.")] = 1000,
+            seconds: Annotated[float, typer.Option(help="Longest cut, s.")] = 10.0,
+            variety: Annotated[bool, typer.Option(help="Also warm/cold potatoes and other knives.")] = True,
+            iterations_per_sample: Annotated[int, typer.Option(help="AdaGrad steps per 10 ms (lockstep).")] = 6,
+            results: Annotated[Path, typer.Option(help="Where the table and figure go.")] = Path("docs/results"),
+            json_out: Annotated[Path | None, typer.Option("--json", help="Also write the table as JSON here.")] = None,
+        ) -> None:
+            """Cutting rates of DeepMPC against stiffness control (Fig. 3.8, sec. 3.9.1)."""
+            open_backend(robot, self.needs["robot"], command="dlrobo cut rates", registry=registry_of(ctx))
+            from dlrobo_cut import commands  # noqa: PLC0415
+
+            commands.rates(robot, model or SHIPPED_MODEL, material, trials, seed, seconds, variety,
+                           iterations_per_sample, results, json_out)  # fmt: skip
 
         return app

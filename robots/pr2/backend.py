@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from dlrobo.errors import BadInputError
-from dlrobo.types import EndEffectorState, EndEffectorWrench, Pose
+from dlrobo.types import CutProgress, EndEffectorState, EndEffectorWrench, Pose
 from dlrobo_sapien.backend import TABLE_HEIGHT_M, SapienTabletopBackend
 
 
@@ -73,6 +73,11 @@ class PR2Backend(SapienTabletopBackend):
             self.station.step(command.force, command.torque)
         else:
             super()._send(command)
+
+    def cut_progress(self) -> CutProgress:
+        """How deep the item at the station is cut (for judging a cut; controllers see only the knife)."""
+        contact = self.station.contact
+        return CutProgress(float(contact.depth), float(contact.material.height_m))
 
     def _end_effector_state(self) -> EndEffectorState:
         position, quaternion, velocity = self.station.state()

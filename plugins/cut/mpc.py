@@ -1,0 +1,374 @@
+"""DeepMPC control (secs 3.3.1, 3.6, 3.7): a control process at the robot's 1 kHz and an optimisation
+process, sharing memory.
+
+Optimisation process (`optimise_forever`, its own OS process): it loads the model from disk and loops:
+read the newest 0.8 s of 100 Hz history (positions, mean force per sample), predict the next T = 5 blocks
+(0.5 s) from the planned future forces, compute the cost of eqs 3.15-3.17 plus first- and second-order
+smoothing and L2 regularisation of the forces, take its gradient with respect to the planned forces
+(back-propagation through time as in Algorithm 1; here by torch's autograd), and take one AdaGrad step
+(a variant: squared-gradient sums decay by `rho` per iteration and shift with the receding horizon, so
+the step size does not die out over a long cut). Forces stay within the robot's 30 N per axis.
+
+Control process (`ControlLoop.cut`, the caller's process): every 1 ms it reads the knife's state from the
+backend, sends the planned X and Z forces of the current 10 ms sample plus a stiffness hold on Y (the axis
+MPC does not control), and every 10 ms publishes the new sample to the optimiser. A fixed-parameter
+stiffness controller makes the first inward motion while the optimiser warms up on the history (sec.
+3.5, "warm" start). Two clocks: `real` paces the 1 kHz loop to the wall clock and lets the optimiser run
+free (its iteration rate and the control deadlines missed are reported); `lockstep` lets the optimiser
+take exactly `iterations_per_sample` steps on each new sample (and no more) before the control goes on,
+so a run is reproducible whatever else the machine is doing.
+
+Cost (eqs 3.15-3.17), positions in metres, the sawing range centred on the item (P_x* = 0), d_s its half
+width (2 cm: the 4 cm range of the data collection), lambda the margin:
+  C = sum_k P_z + gamma P_z(T) + beta sum_k max(0, |P_x - P_x*| - d_s + lambda)^2
+      + w1 sum (dF)^2 + w2 sum (d2F)^2 + w0 sum F^2            (X and Z forces, N)
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from dataclasses import asdict, dataclass
+from multiprocessing import resource_tracker, shared_memory
+from typing import Any
+
+import numpy as np
+
+from dlrobo.types import EndEffectorWrench
+from dlrobo_cut.controllers import FIXED, KY_N_M, MASS_KG, ZETA, StiffnessController, StiffnessParams
+from dlrobo_cut.data import FUTURE_BLOCKS, PAST_BLOCKS, B
+
+RATE_HZ = 100
+HISTORY = (PAST_BLOCKS + 1) * B  # samples: the anchor block and the 7 known blocks
+HORIZON = FUTURE_BLOCKS * B
+BOARD_REACHED_M = 5e-4
+# shared-memory layout (float64): control words, then history (HISTORY x 6), then plan (HORIZON x 3)
+_SAMPLE, _STOP, _ITERS_ON_SAMPLE, _PLAN_START, _COST, _ITERS_TOTAL, _READY, _LIMIT = range(8)
+_WORDS = 8
+
+
+@dataclass(frozen=True)
+class CostParams:
+    gamma: float = 10.0  # extra weight of the final height (eq. 3.16)
+    beta: float = 1.0e5  # weight of the sawing-range term (eq. 3.15), 1/m
+    saw_centre_m: float = 0.0
+    saw_half_range_m: float = 0.02
+    margin_m: float = 0.01  # free within +-1 cm; with 0.5 cm the knife slid out of the item
+    smooth1: float = 1e-4  # per N^2
+    smooth2: float = 1e-4
+    l2: float = 1e-6
+    step_n: float = 2.0  # AdaGrad step (N)
+    rho: float = 0.95  # decay of the squared-gradient sums
+    # The plan stays where the model has seen data: the recorded cuts' forces (1st-99th percentile of
+    # out/cut-data: F_x within +-11 N, F_z within -29..0 N; the stiffness controllers never lift). Outside
+    # it the model extrapolates and the optimiser exploits that (it "predicted" that lifting lowers the knife).
+    fx_max_n: float = 12.0
+    fz_min_n: float = -30.0
+    fz_max_n: float = 0.0
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+class ForceOptimiser:
+    """The receding-horizon plan of future forces (HORIZON x 3, N) and its AdaGrad state."""
+
+    def __init__(self, model: Any, cost: CostParams, force_limit_n: float = 30.0) -> None:
+        import torch  # noqa: PLC0415
+
+        self.torch, self.model, self.cost, self.limit = torch, model, cost, force_limit_n
+        for p in model.parameters():
+            p.requires_grad_(False)
+        self.plan: np.ndarray | None = None
+        self.g2 = np.zeros((HORIZON, 3))
+        self.last_cost = math.nan
+
+    def shift(self, samples: int, history_force: np.ndarray) -> None:
+        """Advance the plan by `samples` 10 ms samples (the first plan: the last block's mean force)."""
+        if self.plan is None or samples >= HORIZON:
+            self.plan = np.repeat(history_force[-B:].mean(0, keepdims=True), HORIZON, axis=0)
+            self.g2[:] = 0.0
+        elif samples > 0:
+            self.plan = np.concatenate([self.plan[samples:], np.repeat(self.plan[-1:], samples, axis=0)])
+            self.g2 = np.concatenate([self.g2[samples:], np.repeat(self.g2[-1:], samples, axis=0)])
+        self.plan[:, 1] = history_force[-B:, 1].mean()  # Y is held by the control process
+
+    def predict(self, history_pos: np.ndarray, history_force: np.ndarray, plan):
+        """Absolute predicted positions (HORIZON, 3) of the plan (a tensor), differentiable in it."""
+        torch = self.torch
+        from dlrobo_cut.data import to_blocks  # noqa: PLC0415
+        from dlrobo_cut.model import chained  # noqa: PLC0415
+
+        rel, forces, anchor = to_blocks(history_pos[None], history_force[None])  # (1, 7, 3B) each
+        v = torch.from_numpy(np.concatenate([rel, forces], -1)).float()
+        future = plan.reshape(1, FUTURE_BLOCKS, B, 3).transpose(-1, -2).reshape(1, FUTURE_BLOCKS, 3 * B)
+        u = torch.cat([torch.from_numpy(forces).float(), future], dim=1)
+        pred = self.model(v, u)
+        return chained(pred)[0] + torch.from_numpy(history_pos[-1]).float()
+
+    def iterate(self, history_pos: np.ndarray, history_force: np.ndarray, current_force: np.ndarray) -> float:
+        """One AdaGrad step on the plan; returns the cost before the step."""
+        torch, c = self.torch, self.cost
+        plan = torch.from_numpy(self.plan).float().requires_grad_(True)
+        pos = self.predict(history_pos, history_force, plan)
+        excess = torch.clamp((pos[:, 0] - c.saw_centre_m).abs() - c.saw_half_range_m + c.margin_m, min=0.0)
+        xz = torch.cat([torch.from_numpy(current_force[None]).float(), plan], 0)[:, (0, 2)]
+        d1, d2 = xz[1:] - xz[:-1], xz[2:] - 2 * xz[1:-1] + xz[:-2]
+        total = (
+            pos[:, 2].sum()
+            + c.gamma * pos[-1, 2]
+            + c.beta * (excess**2).sum()
+            + c.smooth1 * (d1**2).sum()
+            + c.smooth2 * (d2**2).sum()
+            + c.l2 * (xz[1:] ** 2).sum()
+        )
+        (grad,) = torch.autograd.grad(total, plan)
+        g = grad.double().numpy()
+        g[:, 1] = 0.0
+        self.g2 = c.rho * self.g2 + g**2
+        plan = self.plan - c.step_n * g / (np.sqrt(self.g2) + 1e-12)
+        plan[:, 0] = np.clip(plan[:, 0], -min(c.fx_max_n, self.limit), min(c.fx_max_n, self.limit))
+        plan[:, 2] = np.clip(plan[:, 2], max(c.fz_min_n, -self.limit), min(c.fz_max_n, self.limit))
+        self.plan = plan
+        self.last_cost = float(total.detach())
+        return self.last_cost
+
+
+class Shared:
+    """The shared memory between the two processes (a lock guards every read and write)."""
+
+    def __init__(self, name: str | None = None) -> None:
+        size = 8 * (_WORDS + HISTORY * 6 + HORIZON * 3)
+        if name is None:
+            self.shm = shared_memory.SharedMemory(create=True, size=size)
+        else:  # attach without registering with the resource tracker: only the creator unlinks
+            register, resource_tracker.register = resource_tracker.register, lambda *args: None
+            try:
+                self.shm = shared_memory.SharedMemory(name=name)
+            finally:
+                resource_tracker.register = register
+        buf = np.ndarray((size // 8,), dtype=np.float64, buffer=self.shm.buf)
+        if name is None:
+            buf[:] = 0.0
+        self.words = buf[:_WORDS]
+        self.history = buf[_WORDS : _WORDS + HISTORY * 6].reshape(HISTORY, 6)
+        self.plan = buf[_WORDS + HISTORY * 6 :].reshape(HORIZON, 3)
+
+    def close(self, unlink: bool = False) -> None:
+        del self.words, self.history, self.plan
+        self.shm.close()
+        if unlink:
+            self.shm.unlink()
+
+
+def optimise_forever(shm_name: str, lock, model_path: str, cost: dict, force_limit_n: float) -> None:
+    """The optimisation process: loads the model, then improves the plan until told to stop."""
+    import torch  # noqa: PLC0415
+
+    from dlrobo_cut.training import load_model  # noqa: PLC0415
+
+    torch.set_num_threads(1)
+    model, _ = load_model(model_path)
+    opt = ForceOptimiser(model, CostParams(**cost), force_limit_n)
+    shared = Shared(shm_name)
+    seen, total, fresh = -1, 0, 0
+    parent = os.getppid()
+    try:
+        with lock:
+            shared.words[_READY] = 1.0
+        while os.getppid() == parent:  # an orphan (the control process was killed) stops
+            with lock:
+                if shared.words[_STOP]:
+                    break
+                sample = int(shared.words[_SAMPLE])
+                history = shared.history.copy()
+                limit = int(shared.words[_LIMIT])
+            if sample < HISTORY - 1 or (sample == seen and limit and fresh >= limit):  # wait for a sample
+                time.sleep(2e-5)
+                continue
+            if sample != seen:
+                opt.shift(sample - seen if seen >= 0 else HORIZON, history[:, 3:])
+                seen, fresh = sample, 0
+            cost = opt.iterate(history[:, :3], history[:, 3:], history[-1, 3:])
+            fresh, total = fresh + 1, total + 1
+            with lock:
+                if int(shared.words[_SAMPLE]) == seen:  # still the newest sample: publish
+                    shared.plan[:] = opt.plan
+                    shared.words[_PLAN_START] = seen + 1
+                    shared.words[_ITERS_ON_SAMPLE] = fresh
+                shared.words[_COST] = cost
+                shared.words[_ITERS_TOTAL] = total
+    finally:
+        shared.close()
+
+
+@dataclass
+class CutResult:
+    controller: str
+    material: str
+    seconds: float
+    through: bool  # the item is severed
+    depth_m: float  # how deep the item is cut (the knife's vertical travel through it)
+    rate_cm_s: float  # depth_m / seconds
+    optimiser_hz: float | None = None
+    missed_deadlines: int = 0
+    position: np.ndarray | None = None  # (n, 3) at 100 Hz
+    force: np.ndarray | None = None
+
+    def summary(self) -> dict:
+        d = {k: v for k, v in asdict(self).items() if k not in ("position", "force")}
+        return d
+
+
+class ControlLoop:
+    """The 1 kHz control process on a force-controlled backend (already reset with the item)."""
+
+    def __init__(self, backend: Any, max_seconds: float = 10.0) -> None:
+        self.backend, self.max_seconds = backend, max_seconds
+        self.period = float(backend.limits["control_period_s"])
+        self.per_sample = max(1, round(1.0 / (RATE_HZ * self.period)))
+        self.limit = float(backend.limits.get("force_limit_n", 30.0))
+
+    def _y_hold(self, y: float, vy: float) -> float:
+        return -KY_N_M * y - 2 * ZETA * math.sqrt(KY_N_M * MASS_KG) * vy
+
+    def stiffness(self, params: StiffnessParams, material: str, name: str) -> CutResult:
+        """A cut by a stiffness controller alone (the baselines of sec. 3.9)."""
+        state = self.backend.end_effector_state()
+        control = StiffnessController(params, float(state.pose.position[2]), self.period)
+        return self._run(name, material, lambda k, s: control(s.pose.position, s.velocity), None)
+
+    def deepmpc(
+        self,
+        model_path: str,
+        material: str,
+        cost: CostParams | None = None,
+        clock: str = "lockstep",
+        iterations_per_sample: int = 6,
+        warmup_s: float = 0.8,
+    ) -> CutResult:
+        """A cut by DeepMPC: the optimiser in its own process, this process at 1 kHz."""
+        import multiprocessing as mp  # noqa: PLC0415
+
+        ctx = mp.get_context("spawn")  # SAPIEN does not survive a fork
+        lock = ctx.Lock()
+        shared = Shared()
+        proc = ctx.Process(
+            target=optimise_forever,
+            args=(shared.shm.name, lock, str(model_path), (cost or CostParams()).to_dict(), self.limit),
+            daemon=True,
+        )
+        if clock == "lockstep":
+            shared.words[_LIMIT] = iterations_per_sample
+        proc.start()
+        try:
+            while True:  # the optimiser has loaded its model
+                with lock:
+                    if shared.words[_READY]:
+                        break
+                if not proc.is_alive():
+                    raise RuntimeError("the DeepMPC optimisation process died while loading the model")
+                time.sleep(0.01)
+            state = self.backend.end_effector_state()
+            start = StiffnessController(FIXED, float(state.pose.position[2]), self.period)
+            warm_samples = max(HISTORY, int(round(warmup_s * RATE_HZ)))
+            plan = np.zeros((HORIZON, 3))
+            plan_start = [0]
+
+            def command(k: int, s) -> np.ndarray:
+                sample = k // self.per_sample
+                if sample < warm_samples:
+                    return start(s.pose.position, s.velocity)
+                if k % self.per_sample == 0:  # read the newest plan once per sample
+                    with lock:
+                        plan[:] = shared.plan
+                        plan_start[0] = int(shared.words[_PLAN_START])
+                i = min(max(sample + 1 - plan_start[0], 0), HORIZON - 1)
+                return np.array([plan[i, 0], self._y_hold(s.pose.position[1], s.velocity[1]), plan[i, 2]])
+
+            def publish(sample: int, history: np.ndarray) -> None:
+                with lock:
+                    shared.history[:] = history
+                    shared.words[_SAMPLE] = sample
+                    shared.words[_ITERS_ON_SAMPLE] = 0
+                if clock == "lockstep" and sample >= HISTORY - 1:
+                    while True:
+                        with lock:
+                            if shared.words[_ITERS_ON_SAMPLE] >= iterations_per_sample:
+                                return
+                        if not proc.is_alive():
+                            raise RuntimeError("the DeepMPC optimisation process died")
+                        time.sleep(2e-5)
+
+            t0 = time.perf_counter()
+            result = self._run("DeepMPC", material, command, publish, realtime=clock == "real")
+            wall = time.perf_counter() - t0
+            with lock:
+                shared.words[_STOP] = 1.0
+                iterations = shared.words[_ITERS_TOTAL]
+            result.optimiser_hz = float(iterations / wall) if clock == "real" else None
+            return result
+        finally:
+            with lock:
+                shared.words[_STOP] = 1.0
+            proc.join(timeout=10)
+            if proc.is_alive():
+                proc.terminate()
+            shared.close(unlink=True)
+
+    def _run(self, name: str, material: str, command, publish, realtime: bool = False) -> CutResult:
+        backend = self.backend
+        progress = getattr(backend, "cut_progress", None)  # a simulator reports how deep the item is cut
+        state = backend.end_effector_state()
+        z0 = float(state.pose.position[2])
+        severed = False
+        positions, forces = [state.pose.position.copy()], [np.zeros(3)]
+        history = np.zeros((HISTORY, 6))
+        history[-1, :3] = state.pose.position
+        window, missed = np.zeros(3), 0
+        if publish is not None:
+            publish(0, history)
+        t0 = time.perf_counter()
+        steps = int(round(self.max_seconds / self.period))
+        for k in range(steps):
+            if realtime:
+                lag = t0 + k * self.period - time.perf_counter()
+                if lag > 2e-4:
+                    time.sleep(lag)
+                elif lag < -self.period:
+                    missed += 1
+            sent = backend.act(EndEffectorWrench(force=command(k, state)))
+            window += sent.force
+            state = backend.end_effector_state()
+            if (k + 1) % self.per_sample == 0:
+                positions.append(state.pose.position.copy())
+                forces.append(window / self.per_sample)
+                window = np.zeros(3)
+                history = np.roll(history, -1, axis=0)
+                history[-1] = np.concatenate([positions[-1], forces[-1]])
+                if progress is not None:  # judged by the item: a knife that slid off may lie on the board
+                    if progress().severed:
+                        severed = True
+                        break
+                elif state.pose.position[2] <= BOARD_REACHED_M:
+                    break
+                if publish is not None:
+                    publish(len(positions) - 1, history)
+        position = np.array(positions)
+        seconds = (len(position) - 1) / RATE_HZ
+        if progress is not None:
+            depth = progress().cut_m
+        else:  # a robot without the experimenter's view: the knife's travel, through at the board
+            depth, severed = z0 - float(position[-1, 2]), bool(position[-1, 2] <= BOARD_REACHED_M)
+        return CutResult(
+            controller=name,
+            material=material,
+            seconds=seconds,
+            through=severed,
+            depth_m=depth,
+            rate_cm_s=100.0 * depth / seconds if seconds > 0 else 0.0,
+            missed_deadlines=missed,
+            position=position,
+            force=np.array(forces),
+        )

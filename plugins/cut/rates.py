@@ -1,0 +1,248 @@
+"""`dlrobo cut rates`: cutting rates of DeepMPC against stiffness control on the simulated PR2 (sec. 3.9,
+Fig. 3.8), and its robustness to temperature and knives (sec. 3.9.1).
+
+Controllers (sec. 3.9's baselines): one class-generic stiffness controller for every material (the data
+collection's fixed-parameter controller), a stiffness controller tuned per material (the fastest of the
+collection's tuning grid that cuts the nominal item through), and DeepMPC with the shipped model. The
+clustered controllers of Gemici and Saxena are not built. Every controller cuts the same items: per
+material, `trials` items drawn for the seed (size 0.85-1.15, toughness 0.8-1.25, 17-23 C, as in the
+collection). Rate: the knife's vertical travel through the item divided by the time taken (sec. 3.9),
+judged by how deep the simulator says the item is cut, so a knife that slides off the item's side gains
+nothing; a cut that does not sever the item within `max_seconds` counts with its depth over the whole
+time, as the thesis counted a stuck controller until its trajectory ended.
+"""
+
+from __future__ import annotations
+
+import io
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from dlrobo.files import atomic_write_bytes, atomic_write_json
+from dlrobo_cut.controllers import FIXED, StiffnessParams
+
+MATERIALS = ("butter", "tofu", "banana", "cheddar", "cucumber", "onion", "lemon", "potato", "carrot_thick", "apple")
+HARDEST = ("lemon", "potato", "carrot_thick", "apple")  # the four the thesis singles out
+#: Fig. 3.8 as far as the text gives it: (tuned stiffness, DeepMPC) mean rate, cm/s
+THESIS = {"lemon": (1.3, 4.5), "potato": (3.1, 6.8), "carrot_thick": (0.4, 4.7), "apple": (1.4, 4.6)}
+#: sec. 3.9.1 on potatoes: condition -> (tuned stiffness, DeepMPC) cm/s (None: not reported)
+THESIS_VARIETY = {
+    "room temperature": (3.1, 6.8),
+    "warm (50 C)": (3.5, 12.0),
+    "cold (0 C)": (1.8, 3.4),
+    "sharp paring knife": (None, 7.8),
+    "long kitchen knife": (None, 5.5),
+    "wedge chef's knife": (None, 5.6),
+    "serrated steak knife": (None, 0.0),
+}
+VARIETY = {  # condition -> reset keys on a potato
+    "room temperature": {},
+    "warm (50 C)": {"temperature_c": 50.0},
+    "cold (0 C)": {"temperature_c": 0.0},
+    "sharp paring knife": {"knife": "sharp_paring"},
+    "long kitchen knife": {"knife": "kitchen"},
+    "wedge chef's knife": {"knife": "chef_wedge"},
+    "serrated steak knife": {"knife": "serrated_steak"},
+}
+CONTROLLERS = ("generic stiffness", "tuned stiffness", "DeepMPC")
+
+
+def items(material: str, trials: int, seed: int) -> list[dict]:
+    out = []
+    for t in range(trials):
+        rng = np.random.default_rng([seed, MATERIALS.index(material) if material in MATERIALS else 99, t])
+        out.append({"size": float(rng.uniform(0.85, 1.15)), "toughness": float(rng.uniform(0.8, 1.25)),
+                    "temperature_c": float(20.0 + rng.uniform(-3.0, 3.0))})  # fmt: skip
+    return out
+
+
+def _stats(rates: list[float]) -> dict:
+    a = np.asarray(rates, float)
+    return {"mean_cm_s": float(a.mean()), "std_cm_s": float(a.std(ddof=1)) if len(a) > 1 else 0.0, "n": len(a)}
+
+
+def measure(
+    backend,
+    model: Path,
+    materials: tuple[str, ...] = MATERIALS,
+    trials: int = 3,
+    seed: int = 1000,
+    max_seconds: float = 10.0,
+    variety: bool = True,
+    clock: str = "lockstep",
+    iterations_per_sample: int = 6,
+    log: Callable[[str], None] = print,
+) -> dict:
+    from dlrobo_cut.collect import tune  # noqa: PLC0415
+    from dlrobo_cut.mpc import ControlLoop  # noqa: PLC0415
+
+    loop = ControlLoop(backend, max_seconds)
+    tuned: dict[str, StiffnessParams] = {}
+
+    def tuned_for(material: str) -> StiffnessParams:
+        if material not in tuned:
+            tuned[material] = tune(backend, material, max_seconds)
+        return tuned[material]
+
+    def cut(controller: str, material: str, scene: dict):
+        params = FIXED if controller == "generic stiffness" else tuned_for(material)  # tuning cuts first
+        backend.reset(material=material, **scene)
+        if controller == "DeepMPC":
+            return loop.deepmpc(str(model), material, clock=clock, iterations_per_sample=iterations_per_sample)
+        return loop.stiffness(params, material, controller)
+
+    rows, examples = [], {}
+    for material in materials:
+        row: dict = {"material": material, "controllers": {}}
+        for controller in CONTROLLERS:
+            results = [cut(controller, material, scene) for scene in items(material, trials, seed)]
+            stats = _stats([r.rate_cm_s for r in results])
+            stats["through"] = sum(r.through for r in results)
+            row["controllers"][controller] = stats
+            examples.setdefault(material, {})[controller] = results[0]
+            log(f"{material}: {controller} {stats['mean_cm_s']:.2f} cm/s ({stats['through']}/{trials} through)")
+        row["thesis"] = dict(zip(("tuned stiffness", "DeepMPC"), THESIS[material], strict=True)) if (
+            material in THESIS) else None  # fmt: skip
+        rows.append(row)
+    table = {
+        "rows": rows,
+        "tuned_params": {m: p.to_dict() for m, p in tuned.items()},
+        "trials": trials,
+        "seed": seed,
+        "max_seconds": max_seconds,
+        "clock": clock,
+        "iterations_per_sample": iterations_per_sample if clock == "lockstep" else None,
+        "model": str(model),
+    }
+    hardest = [r for r in rows if r["material"] in HARDEST]
+    if hardest:
+        table["hardest"] = {c: float(np.mean([r["controllers"][c]["mean_cm_s"] for r in hardest])) for c in CONTROLLERS}
+    if variety:
+        base = items("potato", trials, seed)
+        table["variety"] = []
+        for condition, extra in VARIETY.items():
+            entry = {"condition": condition, "controllers": {}}
+            for controller in ("tuned stiffness", "DeepMPC"):
+                results = [cut(controller, "potato", {**scene, **extra}) for scene in base]
+                entry["controllers"][controller] = {**_stats([r.rate_cm_s for r in results]),
+                                                    "through": sum(r.through for r in results)}  # fmt: skip
+            thesis = THESIS_VARIETY[condition]
+            entry["thesis"] = {"tuned stiffness": thesis[0], "DeepMPC": thesis[1]}
+            table["variety"].append(entry)
+            c = entry["controllers"]
+            log(f"potato, {condition}: tuned {c['tuned stiffness']['mean_cm_s']:.2f}, "
+                f"DeepMPC {c['DeepMPC']['mean_cm_s']:.2f} cm/s")  # fmt: skip
+    table["examples"] = examples  # not serialised; for the figure
+    return table
+
+
+def _fmt(v: float | None) -> str:
+    return "-" if v is None else f"{v:.1f}"
+
+
+def markdown(table: dict, command: str) -> str:
+    lines = [
+        "# Cutting rates: DeepMPC against stiffness control (thesis Fig. 3.8, sec. 3.9.1)",
+        "",
+        "Produced by `dlrobo cut rates` on the simulated PR2's cutting station. Rate: the knife's vertical",
+        "travel through the item (how deep the item is cut) divided by the time taken from the start, 1.5 cm",
+        f"above the item, cm/s; a cut that does not sever the item within {table['max_seconds']:.0f} s counts with",
+        "its depth over the whole time. Each cell: mean +- standard",
+        f"deviation over {table['trials']} items per material (size, toughness and temperature drawn per item,",
+        "the same items for every controller), cuts through in brackets; thesis: real PR2 (450 experiments;",
+        "the text gives the tuned-stiffness and DeepMPC means of four materials, the figure's others are only drawn).",
+        f"DeepMPC: the optimiser in its own process, {_clock(table)}.",
+        "",
+        "| material | generic stiffness | tuned stiffness | DeepMPC | thesis tuned | thesis DeepMPC |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in table["rows"]:
+        cells = [
+            f"{r['controllers'][c]['mean_cm_s']:.2f} +- {r['controllers'][c]['std_cm_s']:.2f} "
+            f"({r['controllers'][c]['through']})"
+            for c in CONTROLLERS
+        ]
+        th = r["thesis"] or {}
+        lines.append(f"| {r['material']} | {' | '.join(cells)} | {_fmt(th.get('tuned stiffness'))} | "
+                     f"{_fmt(th.get('DeepMPC'))} |")  # fmt: skip
+    if "hardest" in table:
+        h = table["hardest"]
+        lines += [
+            "",
+            f"- The four hardest (lemon, potato, thick carrot, apple): tuned stiffness {h['tuned stiffness']:.2f}, "
+            f"DeepMPC {h['DeepMPC']:.2f} cm/s ({h['DeepMPC'] / h['tuned stiffness']:.1f}x; thesis 1.5 -> 5.1, 3.4x).",
+        ]
+    if table.get("variety"):
+        lines += [
+            "",
+            "## Potatoes under other conditions (sec. 3.9.1), with the room-temperature potato's tuned controller",
+            "",
+            "| condition | tuned stiffness | DeepMPC | thesis tuned | thesis DeepMPC |",
+            "|---|---|---|---|---|",
+        ]
+        for e in table["variety"]:
+            c = e["controllers"]
+            cells = [f"{c[k]['mean_cm_s']:.2f} +- {c[k]['std_cm_s']:.2f} ({c[k]['through']})"
+                     for k in ("tuned stiffness", "DeepMPC")]  # fmt: skip
+            lines.append(f"| {e['condition']} | {' | '.join(cells)} | {_fmt(e['thesis']['tuned stiffness'])} | "
+                         f"{_fmt(e['thesis']['DeepMPC'])} |")  # fmt: skip
+    lines += ["", f"Tuned stiffness parameters (grid search): `{table['tuned_params']}`.", "",
+              f"Command: `{command}`", ""]  # fmt: skip
+    return "\n".join(lines)
+
+
+def _clock(table: dict) -> str:
+    if table["clock"] == "lockstep":
+        return f"lockstep clock ({table['iterations_per_sample']} AdaGrad steps per 10 ms sample, reproducible)"
+    return "real-time clock (the optimiser runs free beside the 1 kHz loop)"
+
+
+def figure(table: dict) -> bytes:
+    import matplotlib  # noqa: PLC0415
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt  # noqa: PLC0415
+
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(13, 4.5), gridspec_kw={"width_ratios": [2, 1]})
+    names = [r["material"] for r in table["rows"]]
+    colours = {"generic stiffness": "tab:red", "tuned stiffness": "tab:purple", "DeepMPC": "tab:green"}
+    width = 0.27
+    for j, c in enumerate(CONTROLLERS):
+        means = [r["controllers"][c]["mean_cm_s"] for r in table["rows"]]
+        stds = [r["controllers"][c]["std_cm_s"] for r in table["rows"]]
+        ax.bar(np.arange(len(names)) + (j - 1) * width, means, width, yerr=stds, color=colours[c], label=c)
+    ax.set_xticks(np.arange(len(names)), names, rotation=30, ha="right")
+    ax.set_ylabel("cutting rate (cm/s)")
+    ax.set_title("Cutting rate per material (cf. Fig. 3.8)")
+    ax.legend(fontsize=8)
+    example = table["examples"].get("potato") or next(iter(table["examples"].values()))
+    for c, r in example.items():
+        t = np.arange(len(r.position)) / 100
+        ax2.plot(t, r.position[:, 2] * 100, color=colours[c], label=f"{c} Z")
+        if c == "DeepMPC":
+            ax2.plot(t, r.position[:, 0] * 100, color=colours[c], ls=":", label="DeepMPC X (sawing)")
+    ax2.set_xlabel("time (s)")
+    ax2.set_ylabel("knife position (cm)")
+    ax2.set_title(f"one {example['DeepMPC'].material} item")
+    ax2.legend(fontsize=7)
+    fig.tight_layout()
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=90)
+    plt.close(fig)
+    return buffer.getvalue()
+
+
+def write(table: dict, results: Path, command: str, json_out: Path | None = None) -> list[Path]:
+    results = Path(results)
+    serial = {k: v for k, v in table.items() if k != "examples"}
+    paths = [results / "cut-control.json", results / "cut-control.md", results / "cut-control.png"]
+    atomic_write_json(paths[0], {**serial, "command": command})
+    paths[1].parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_bytes(paths[1], markdown(table, command).encode())
+    atomic_write_bytes(paths[2], figure(table))
+    if json_out is not None:
+        atomic_write_json(json_out, {**serial, "command": command})
+        paths.append(Path(json_out))
+    return paths

@@ -1,0 +1,148 @@
+"""DeepMPC control (secs 3.3.1, 3.7): the force optimiser, the two-process control loop, `dlrobo cut run`
+and `dlrobo cut rates`."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from dlrobo.cli import make_app
+from dlrobo.types import EndEffectorState, Pose
+from dlrobo_cut.data import B, Scaling
+from dlrobo_cut.model import DeepMPC
+from dlrobo_cut.mpc import HISTORY, HORIZON, ControlLoop, CostParams, ForceOptimiser
+from dlrobo_cut.plugin import SAMPLE_CUT, SHIPPED_MODEL
+
+runner = CliRunner()
+
+
+def _tiny_model(seed: int = 0) -> DeepMPC:
+    torch.manual_seed(seed)
+    return DeepMPC(n_oh=12, n_l=6, n_lh=6)
+
+
+def _history() -> tuple[np.ndarray, np.ndarray]:
+    t = np.arange(HISTORY) / 100
+    pos = np.stack([0.02 * np.sin(2 * np.pi * t), np.zeros_like(t), 0.05 - 0.01 * t], 1)
+    force = np.stack([5 * np.cos(2 * np.pi * t), 0.3 * np.ones_like(t), -8 - 2 * t], 1)
+    return pos, force
+
+
+def test_the_plan_recedes_with_the_horizon_and_holds_y_at_the_last_block():
+    pos, force = _history()
+    opt = ForceOptimiser(_tiny_model(), CostParams())
+    opt.shift(HORIZON, force)  # the first plan: the last block's mean force
+    assert np.allclose(opt.plan, force[-B:].mean(0))
+    opt.plan[:, 0] = np.arange(HORIZON)
+    opt.shift(3, force)
+    assert np.array_equal(opt.plan[:-3, 0], np.arange(3, HORIZON)) and np.all(opt.plan[-3:, 0] == HORIZON - 1)
+    assert np.allclose(opt.plan[:, 1], 0.3)
+
+
+def test_adagrad_steps_lower_the_cost_and_keep_the_forces_where_the_model_saw_data():
+    pos, force = _history()
+    cost = CostParams()
+    opt = ForceOptimiser(_tiny_model(), cost)
+    opt.shift(HORIZON, force)
+    costs = [opt.iterate(pos, force, force[-1]) for _ in range(40)]
+    assert costs[-1] < costs[0]
+    assert np.abs(opt.plan[:, 0]).max() <= cost.fx_max_n
+    assert opt.plan[:, 2].min() >= cost.fz_min_n and opt.plan[:, 2].max() <= cost.fz_max_n
+
+
+def test_the_optimiser_predicts_exactly_what_cut_predict_does_on_a_recorded_cut(tmp_path):
+    from dlrobo_cut import commands
+    from dlrobo_cut.data import load_cut
+    from dlrobo_cut.training import load_model
+
+    at_s = 1.5
+    expected = commands.predict(SHIPPED_MODEL, SAMPLE_CUT, at_s, None, None)
+    model, _ = load_model(SHIPPED_MODEL)
+    cut = load_cut(SAMPLE_CUT)
+    last = (int(round(at_s * 100 / B)) + 1) * B - 1  # the last known sample of `cut predict --at`
+    hp, hf = cut.position[last - HISTORY + 1 : last + 1], cut.force[last - HISTORY + 1 : last + 1]
+    future = torch.from_numpy(cut.force[last + 1 : last + 1 + HORIZON]).float()
+    with torch.no_grad():
+        predicted = ForceOptimiser(model, CostParams()).predict(hp, hf, future).numpy()
+    truth = cut.position[last + 1 : last + 1 + HORIZON]
+    err = np.linalg.norm(predicted - truth, axis=-1)[-1] * 1000
+    assert err == pytest.approx(expected["error_mm_at_0.5s"], abs=1e-3)
+
+
+class PointMassKnife:
+    """A 2 kg knife in a viscous item, force-controlled at 1 kHz (no simulator needed)."""
+
+    limits = {"force_limit_n": 30.0, "control_period_s": 1e-3}
+
+    def __init__(self) -> None:
+        self.p, self.v, self.t = np.array([0.0, 0.0, 0.06]), np.zeros(3), 0.0
+        self.sent: list[np.ndarray] = []
+
+    def act(self, command):
+        sent = command.clipped(self.limits)
+        self.sent.append(sent.force)
+        drag = -np.where(self.p[2] < 0.05, 60.0, 4.0) * self.v
+        self.v = self.v + (sent.force + drag) / 2.0 * 1e-3
+        self.p = self.p + self.v * 1e-3
+        self.t += 1e-3
+        return sent
+
+    def end_effector_state(self):
+        return EndEffectorState(Pose(self.p.copy(), np.array([1.0, 0, 0, 0])), self.v.copy(), np.zeros(3), self.t)
+
+
+def test_two_process_lockstep_control_is_reproducible_and_within_the_limits(tmp_path):
+    from dlrobo_cut.training import save_model
+
+    model_path = save_model(tmp_path / "m", _tiny_model(), Scaling(np.full(3, 1e-3), np.full(3, 5.0)), {})
+    runs = []
+    for _ in range(2):
+        backend = PointMassKnife()
+        result = ControlLoop(backend, max_seconds=1.2).deepmpc(model_path, "goo", clock="lockstep",
+                                                              iterations_per_sample=2)  # fmt: skip
+        runs.append((result, np.array(backend.sent)))
+    (a, sent), (b, _) = runs
+    assert np.array_equal(a.position, b.position) and len(a.position) == 121
+    mpc = sent[800:]  # after the 0.8 s stiffness warm-up the plan drives X and Z
+    assert np.abs(mpc[:, 0]).max() <= 12.0 and mpc[:, 2].max() <= 0.0 and mpc[:, 2].min() >= -30.0
+    assert not a.through and a.depth_m > 0.0  # no experimenter's view: the knife's travel
+
+
+@pytest.fixture(scope="module")
+def app():
+    return make_app()
+
+
+def test_cut_run_cuts_butter_with_the_shipped_model_on_the_simulated_pr2(app, tmp_path):
+    out = tmp_path / "run.json"
+    args = ["cut", "run", "--material", "butter", "--clock", "lockstep", "--seconds", "4", "--json", str(out),
+            "--png", str(tmp_path / "run.png")]  # fmt: skip
+    result = runner.invoke(app, args)
+    assert result.exit_code == 0, result.output
+    r = json.loads(out.read_text())
+    assert r["controller"] == "DeepMPC" and r["through"] and r["rate_cm_s"] > 1.0
+    assert (tmp_path / "run.png").stat().st_size > 1000
+
+
+def test_cut_run_bad_input_is_one_clear_line(app, tmp_path):
+    result = runner.invoke(app, ["cut", "run", "--material", "granite", "--controller", "generic"])
+    assert result.exit_code == 2 and "unknown material" in result.stderr
+    bad = tmp_path / "bad.safetensors"
+    bad.write_bytes(b"junk")
+    bad.with_suffix(".json").write_text("{}")
+    result = runner.invoke(app, ["cut", "run", "--model", str(bad)])
+    assert result.exit_code == 2 and "corrupt" in result.stderr
+
+
+def test_cut_rates_writes_the_table_beside_the_thesis(app, tmp_path):
+    args = ["cut", "rates", "--material", "tofu", "--trials", "1", "--no-variety", "--seconds", "3",
+            "--results", str(tmp_path)]  # fmt: skip
+    result = runner.invoke(app, args)
+    assert result.exit_code == 0, result.output
+    table = json.loads((tmp_path / "cut-control.json").read_text())
+    (row,) = table["rows"]
+    assert row["material"] == "tofu" and set(row["controllers"]) == {"generic stiffness", "tuned stiffness", "DeepMPC"}
+    assert all(c["n"] == 1 and c["mean_cm_s"] > 0 for c in row["controllers"].values())
+    assert "thesis" in (tmp_path / "cut-control.md").read_text() and (tmp_path / "cut-control.png").is_file()
