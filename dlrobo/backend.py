@@ -13,7 +13,7 @@ from types import MappingProxyType
 from typing import TYPE_CHECKING, Any, ClassVar, Self
 
 from dlrobo.errors import BadInputError, NotBuiltError, NotConnectedError
-from dlrobo.types import EndEffectorState, GraspCommand, GraspOutcome, RGBDFrame
+from dlrobo.types import EndEffectorState, GraspCommand, GraspOutcome, RGBDFrame, VehicleState
 
 if TYPE_CHECKING:  # scipy loads only where spiking networks are used
     from dlrobo.spiking import SpikingNetwork, SpikingRun
@@ -101,6 +101,16 @@ class Backend:
         self._require("capture_rgbd", "rgbd_camera")
         return self._capture_rgbd()
 
+    def capture_image(self) -> Any:
+        """One colour frame (H, W, 3) uint8 from a vehicle's camera (needs `mavlink_vehicle`)."""
+        self._require("capture_image", "mavlink_vehicle")
+        return self._capture_image()
+
+    def vehicle_state(self) -> VehicleState:
+        """The vehicle's newest position and velocity (needs `mavlink_vehicle`)."""
+        self._require("vehicle_state", "mavlink_vehicle")
+        return self._vehicle_state()
+
     def run_spiking(self, network: SpikingNetwork, axon_rates: Any, ticks: int, **options: Any) -> SpikingRun:
         """Run a spiking network for `ticks` with rate-coded inputs (needs `spiking_compute`).
 
@@ -138,6 +148,12 @@ class Backend:
 
     def _capture_rgbd(self) -> RGBDFrame:
         raise NotBuiltError(f"backend {self.name or type(self).__name__}: capture_rgbd is not built yet")
+
+    def _capture_image(self) -> Any:
+        raise NotBuiltError(f"backend {self.name or type(self).__name__}: capture_image is not built yet")
+
+    def _vehicle_state(self) -> VehicleState:
+        raise NotBuiltError(f"backend {self.name or type(self).__name__}: vehicle_state is not built yet")
 
     def _run_spiking(self, network: SpikingNetwork, axon_rates: Any, ticks: int, **options: Any) -> SpikingRun:
         raise NotBuiltError(f"backend {self.name or type(self).__name__}: run_spiking is not built yet")

@@ -220,3 +220,13 @@ class PositionTarget:
         if ceiling is not None:  # NED: down = -altitude, and the ground is down = 0
             values[2] = float(np.clip(values[2], -ceiling, 0.0))
         return PositionTarget(float(values[0]), float(values[1]), float(values[2]), float(self.yaw))
+
+
+@dataclass(frozen=True)
+class VehicleState:
+    """What a vehicle reports: local NED position (m) and velocity (m/s), whether it is armed and flying."""
+
+    position_ned: np.ndarray
+    velocity_ned: np.ndarray
+    armed: bool = False
+    timestamp: float = 0.0

@@ -28,6 +28,9 @@ $DLROBO grasp run --robot pr2 --trials 3 --objects 3 --json "$OUT/grasp_run.json
 echo "== avoid: obstacle map of a shipped frame, belief propagation as spiking neurons on the chip emulator"
 $DLROBO avoid detect plugins/avoid/models/sample_frame.png --compute neurochip --png "$OUT/avoid_detect.png" --json "$OUT/avoid_detect.json"
 
+echo "== avoid: the simulated AirRobot, over MAVLink, sees a pole, picks a manoeuvre and flies it (sec. 4.6.2)"
+$DLROBO avoid fly --obstacle poles --trials 1 --results "$OUT" --json "$OUT/avoid_fly.json"
+
 echo "== cut: the shipped DeepMPC model predicts 0.5 s of a held-out simulated PR2 cut from its past and future forces"
 $DLROBO cut predict --png "$OUT/cut_predict.png" --json "$OUT/cut_predict.json"
 

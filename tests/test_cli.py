@@ -99,12 +99,20 @@ def test_fitting_backends_come_from_capabilities_not_names():
     assert result.exit_code == 2 and "spiking_compute" in result.stderr and "No installed backend fits" in result.stderr
 
 
-@pytest.mark.parametrize("args", [["avoid", "fly"]])
-def test_unbuilt_commands_say_so_in_one_line_and_exit_3(real_app, args):
-    result = runner.invoke(real_app, args)
+def test_unbuilt_commands_say_so_in_one_line_and_exit_3():
+    from dlrobo.errors import not_built
+
+    class Unfinished(EchoTask):
+        def cli(self):
+            def later() -> None:
+                raise not_built("later", 99)
+
+            return later
+
+    result = invoke(["later"], discover([task_ep("later", Unfinished)], env={}))
     assert result.exit_code == 3
     lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1 and "not built yet" in lines[0]
+    assert len(lines) == 1 and "not built yet" in lines[0] and "#99" in lines[0]
 
 
 def test_unexpected_exception_is_one_line_without_debug_and_a_traceback_with_it():

@@ -305,3 +305,33 @@ def benchmark(chip_for: ChipFor, models: Path, json_out: Path | None) -> dict:
     if json_out:
         atomic_write_json(json_out, result)
     return result
+
+
+def fly_trials(vehicle, chip, classes: tuple[str, ...], trials: int, seed: int, threshold: int, speedup: float,
+               cardinality: int, models: Path, results: Path, json_out: Path | None) -> dict:  # fmt: skip
+    """Table 4.2 on the simulated AirRobot: detect, choose a motion, fly it, for `trials` scenes per class."""
+    from dlrobo_avoid import flight  # noqa: PLC0415
+
+    if trials < 1 or threshold < 1 or speedup <= 0:
+        raise BadInputError("--trials and --threshold must be at least 1 and --speedup positive")
+    unknown = [c for c in classes if c not in flight.PREFERENCE]
+    if unknown:
+        raise BadInputError(f"no manoeuvres for {', '.join(unknown)}; fly among {', '.join(flight.PREFERENCE)}")
+    if cardinality not in CARDINALITIES:
+        raise BadInputError(f"cardinality must be one of {CARDINALITIES}, got {cardinality}")
+    bundle = Bundle.load(models)
+    settings = bundle.tuned
+
+    def detect(rgb: np.ndarray, cls: str) -> np.ndarray:
+        scaled = bundle.scaler(region_features(rgb))
+        rates, _, _ = spiking_bp(chip, [bundle.model(cls, 3, cardinality)], scaled, settings)
+        return (rates[0] > settings.threshold).astype(float)
+
+    table = flight.trials(vehicle, detect, classes, trials, seed, threshold, speedup, log=console.print)
+    paths = flight.write(table, results, command_line(), json_out)
+    tot = table["total"]
+    console.print(
+        f"{tot['tests']} flights: classification {tot['classification']:.0%}, motion {tot['motion']:.0%}, "
+        f"overall {tot['overall']:.0%} (thesis 100% / 96% / 96%); wrote " + ", ".join(str(p) for p in paths)
+    )
+    return table

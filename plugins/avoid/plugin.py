@@ -15,7 +15,6 @@ from typing import Annotated
 import typer
 
 from dlrobo.compose import open_backend, registry_of
-from dlrobo.errors import not_built
 from dlrobo.task import Task
 
 ISSUE = 5
@@ -142,17 +141,34 @@ class AvoidTask(Task):
             ctx: typer.Context,
             robot: Annotated[str, typer.Option(help="Vehicle backend reached over MAVLink.")] = "airrobot",
             compute: Annotated[str, typer.Option(help="Backend that runs belief propagation.")] = "neurochip",
+            address: Annotated[
+                str | None, typer.Option(help="MAVLink address (default: the simulator on loopback).")
+            ] = (None),
+            obstacle: Annotated[list[str] | None, typer.Option(help="Obstacle classes (trees, fences, poles).")] = None,
+            trials: Annotated[int, typer.Option(help="Flights per class.")] = 10,
+            seed: Annotated[int, typer.Option(help="Seed of the scenes.")] = 0,
+            threshold: Annotated[
+                int, typer.Option(help="Obstacle pixels in a motion's mask that make it unsafe (chosen on seed 1).")
+            ] = 2000,
+            speedup: Annotated[float, typer.Option(help="Simulator speed-up over the wall clock.")] = 5.0,
+            cardinality: Annotated[int, typer.Option(help="Model cardinality: 110, 8, 5 or 3.")] = 8,
+            models: Annotated[Path | None, typer.Option(help="Model bundle (default: the one shipped).")] = None,
+            results: Annotated[Path, typer.Option(help="Where the table and figure go.")] = RESULTS,
+            json_out: Annotated[Path | None, typer.Option("--json", help="Also write the table as JSON here.")] = None,
         ) -> None:
-            """Fly the aerial robot through obstacles, steering by the manoeuvre library."""
+            """Fly the aerial robot through obstacles, steering by the manoeuvre library (Table 4.2)."""
             registry = registry_of(ctx)
-            open_backend(robot, self.needs["robot"], command="dlrobo avoid fly", registry=registry)
-            open_backend(
-                compute,
-                self.needs["compute"],
-                command="dlrobo avoid fly",
-                option="--compute",
-                registry=registry,
-            )
-            raise not_built("avoid fly", ISSUE)
+            options = {} if address is None else {"address": address}
+            vehicle = open_backend(robot, self.needs["robot"], command="dlrobo avoid fly", registry=registry,
+                                   **options)  # fmt: skip
+            chip = task.chip(ctx, compute, "dlrobo avoid fly", cardinality)
+            from dlrobo_avoid.commands import fly_trials  # noqa: PLC0415
+
+            vehicle.connect()
+            try:
+                fly_trials(vehicle, chip, tuple(obstacle or ("trees", "fences", "poles")), trials, seed, threshold,
+                           speedup, cardinality, models or SHIPPED_MODELS, results, json_out)  # fmt: skip
+            finally:
+                vehicle.close()
 
         return app
