@@ -35,3 +35,30 @@ def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
 
 def atomic_write_json(path: str | os.PathLike[str], obj: Any) -> Path:
     return atomic_write_bytes(path, (json.dumps(obj, indent=2, sort_keys=False) + "\n").encode())
+
+
+def write_results(
+    results: str | os.PathLike[str], stem: str, table: dict, markdown: str, png: bytes, json_out=None
+) -> list[Path]:
+    """A results table as STEM.json, STEM.md and STEM.png in `results`, each written atomically; the JSON
+    also to `json_out` when given."""
+    results = Path(results)
+    paths = [results / f"{stem}.json", results / f"{stem}.md", results / f"{stem}.png"]
+    atomic_write_json(paths[0], table)
+    atomic_write_bytes(paths[1], markdown.encode())
+    atomic_write_bytes(paths[2], png)
+    if json_out is not None:
+        paths.append(atomic_write_json(json_out, table))
+    return paths
+
+
+def figure_png(fig, dpi: int = 90) -> bytes:
+    """A matplotlib figure as PNG bytes; the figure is closed."""
+    import io  # noqa: PLC0415
+
+    import matplotlib.pyplot as plt  # noqa: PLC0415
+
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=dpi)
+    plt.close(fig)
+    return buffer.getvalue()

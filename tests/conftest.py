@@ -34,3 +34,12 @@ def cuts_tiny(tmp_path_factory):
     out = tmp_path_factory.mktemp("cuts-tiny")
     collect(out, preset="tiny", seed=1)
     return out
+
+
+@pytest.fixture
+def junk_model(tmp_path):
+    """A model file of junk with an empty card beside it."""
+    bad = tmp_path / "bad.safetensors"
+    bad.write_bytes(b"junk")
+    bad.with_suffix(".json").write_text("{}")
+    return bad

@@ -96,11 +96,8 @@ def test_shipped_model_predicts_the_shipped_held_out_cut(app, tmp_path):
     assert json.loads((tmp_path / "p.json").read_text())["error_mm_at_0.5s"] < 20.0
 
 
-def test_corrupt_model_is_a_clear_error(app, tmp_path):
-    bad = tmp_path / "bad.safetensors"
-    bad.write_bytes(b"junk")
-    bad.with_suffix(".json").write_text("{}")
-    result = runner.invoke(app, ["cut", "predict", "--model", str(bad)])
+def test_corrupt_model_is_a_clear_error(app, junk_model):
+    result = runner.invoke(app, ["cut", "predict", "--model", str(junk_model)])
     assert result.exit_code == 2 and "corrupt" in result.stderr
 
 

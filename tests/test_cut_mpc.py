@@ -126,13 +126,10 @@ def test_cut_run_cuts_butter_with_the_shipped_model_on_the_simulated_pr2(app, tm
     assert (tmp_path / "run.png").stat().st_size > 1000
 
 
-def test_cut_run_bad_input_is_one_clear_line(app, tmp_path):
+def test_cut_run_bad_input_is_one_clear_line(app, junk_model):
     result = runner.invoke(app, ["cut", "run", "--material", "granite", "--controller", "generic"])
     assert result.exit_code == 2 and "unknown material" in result.stderr
-    bad = tmp_path / "bad.safetensors"
-    bad.write_bytes(b"junk")
-    bad.with_suffix(".json").write_text("{}")
-    result = runner.invoke(app, ["cut", "run", "--model", str(bad)])
+    result = runner.invoke(app, ["cut", "run", "--model", str(junk_model)])
     assert result.exit_code == 2 and "corrupt" in result.stderr
 
 

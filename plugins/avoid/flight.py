@@ -26,7 +26,6 @@ flown without looking at the image, says what perception adds.
 
 from __future__ import annotations
 
-import io
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -34,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dlrobo.files import atomic_write_bytes, atomic_write_json
+from dlrobo.files import figure_png, write_results
 from dlrobo.types import PositionTarget
 
 #: motion -> waypoints (forward, left, up) in metres from the start, in the vehicle's frame
@@ -251,20 +250,9 @@ def figure(table: dict) -> bytes:
         ax.axis("off")
     fig.suptitle("labels (red), ground truth (cyan), the chosen motion's mask (yellow)", fontsize=9)
     fig.tight_layout()
-    buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=90)
-    plt.close(fig)
-    return buffer.getvalue()
+    return figure_png(fig)
 
 
-def write(table: dict, results: Path, command: str, json_out: Path | None) -> list[Path]:
-    serial = {k: v for k, v in table.items() if k != "examples"}
-    results = Path(results)
-    paths = [results / "avoid-flight.json", results / "avoid-flight.md", results / "avoid-flight.png"]
-    atomic_write_json(paths[0], {**serial, "command": command})
-    atomic_write_bytes(paths[1], markdown(table, command).encode())
-    atomic_write_bytes(paths[2], figure(table))
-    if json_out is not None:
-        atomic_write_json(json_out, {**serial, "command": command})
-        paths.append(Path(json_out))
-    return paths
+def write(table: dict, results: Path, command: str, json_out: Path | None = None) -> list[Path]:
+    serial = {**{k: v for k, v in table.items() if k != "examples"}, "command": command}
+    return write_results(results, "avoid-flight", serial, markdown(table, command), figure(table), json_out)

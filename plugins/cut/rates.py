@@ -14,13 +14,12 @@ time, as the thesis counted a stuck controller until its trajectory ended.
 
 from __future__ import annotations
 
-import io
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
-from dlrobo.files import atomic_write_bytes, atomic_write_json
+from dlrobo.files import figure_png, write_results
 from dlrobo_cut.controllers import FIXED, StiffnessParams
 
 MATERIALS = ("butter", "tofu", "banana", "cheddar", "cucumber", "onion", "lemon", "potato", "carrot_thick", "apple")
@@ -228,21 +227,9 @@ def figure(table: dict) -> bytes:
     ax2.set_title(f"one {example['DeepMPC'].material} item")
     ax2.legend(fontsize=7)
     fig.tight_layout()
-    buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=90)
-    plt.close(fig)
-    return buffer.getvalue()
+    return figure_png(fig)
 
 
 def write(table: dict, results: Path, command: str, json_out: Path | None = None) -> list[Path]:
-    results = Path(results)
-    serial = {k: v for k, v in table.items() if k != "examples"}
-    paths = [results / "cut-control.json", results / "cut-control.md", results / "cut-control.png"]
-    atomic_write_json(paths[0], {**serial, "command": command})
-    paths[1].parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_bytes(paths[1], markdown(table, command).encode())
-    atomic_write_bytes(paths[2], figure(table))
-    if json_out is not None:
-        atomic_write_json(json_out, {**serial, "command": command})
-        paths.append(Path(json_out))
-    return paths
+    serial = {**{k: v for k, v in table.items() if k != "examples"}, "command": command}
+    return write_results(results, "cut-control", serial, markdown(table, command), figure(table), json_out)
