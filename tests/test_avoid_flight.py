@@ -116,3 +116,23 @@ def test_avoid_fly_writes_table_4_2_beside_the_thesis(tmp_path):
 def test_avoid_fly_refuses_a_class_without_manoeuvres(tmp_path):
     result = runner.invoke(make_app(), ["avoid", "fly", "--obstacle", "buildings", "--results", str(tmp_path)])
     assert result.exit_code == 2 and "no manoeuvres" in result.stderr
+
+
+def test_the_vehicle_ignores_malformed_targets_and_parameters():
+    from dlrobo_airrobot.vehicle import Vehicle
+
+    class Msg:
+        def __init__(self, kind, **fields):
+            self._kind, self.__dict__ = kind, {**fields, "_kind": kind}
+
+        def get_type(self):
+            return self._kind
+
+    v = Vehicle("udpin:127.0.0.1:0")
+    v.armed, v.flying, v.mode, v.target = True, True, 4, v.p.copy()
+    v._handle(Msg("SET_POSITION_TARGET_LOCAL_NED", x=float("nan"), y=0.0, z=-2.0))
+    v._handle(Msg("PARAM_SET", param_id="SIM_SPEEDUP", param_value=float("inf")))
+    v._handle(Msg("PARAM_SET", param_id="SIM_COLLIDED", param_value=1.0))  # read-only
+    v._step(0.02)
+    assert np.isfinite(v.p).all() and v.params["SIM_SPEEDUP"] == 1.0 and v.params["SIM_COLLIDED"] == 0.0
+    v.link.close()

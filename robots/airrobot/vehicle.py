@@ -211,8 +211,9 @@ class Vehicle:
             else:
                 self._ack(cmd, False)
         elif kind == "SET_POSITION_TARGET_LOCAL_NED":
-            if self.armed and self.flying and self.mode == GUIDED:
-                self.target = np.array([msg.x, -msg.y, -msg.z], float)
+            target = np.array([msg.x, -msg.y, -msg.z], float)
+            if self.armed and self.flying and self.mode == GUIDED and np.isfinite(target).all():
+                self.target = target
         elif kind == "PARAM_REQUEST_LIST":
             for name in PARAMS:
                 self._param_value(name)
