@@ -142,4 +142,5 @@ def test_cut_rates_writes_the_table_beside_the_thesis(app, tmp_path):
     (row,) = table["rows"]
     assert row["material"] == "tofu" and set(row["controllers"]) == {"generic stiffness", "tuned stiffness", "DeepMPC"}
     assert all(c["n"] == 1 and c["mean_cm_s"] > 0 for c in row["controllers"].values())
+    assert row["controllers"]["DeepMPC"]["after_handover_cm_s"] > 0  # the MPC phase alone
     assert "thesis" in (tmp_path / "cut-control.md").read_text() and (tmp_path / "cut-control.png").is_file()

@@ -213,6 +213,9 @@ class CutResult:
     rate_cm_s: float  # depth_m / seconds
     optimiser_hz: float | None = None
     missed_deadlines: int = 0
+    #: the rate from the hand-over on (DeepMPC's first 0.8 s are the stiffness warm-up; the same window for
+    #: every controller), None when the cut ends before it or no experimenter's view is available
+    rate_after_handover_cm_s: float | None = None
     position: np.ndarray | None = None  # (n, 3) at 100 Hz
     force: np.ndarray | None = None
 
@@ -224,8 +227,8 @@ class CutResult:
 class ControlLoop:
     """The 1 kHz control process on a force-controlled backend (already reset with the item)."""
 
-    def __init__(self, backend: Any, max_seconds: float = 10.0) -> None:
-        self.backend, self.max_seconds = backend, max_seconds
+    def __init__(self, backend: Any, max_seconds: float = 10.0, handover_s: float = 0.8) -> None:
+        self.backend, self.max_seconds, self.handover_s = backend, max_seconds, handover_s
         self.period = float(backend.limits["control_period_s"])
         self.per_sample = max(1, round(1.0 / (RATE_HZ * self.period)))
         self.limit = float(backend.limits.get("force_limit_n", 30.0))
@@ -246,7 +249,6 @@ class ControlLoop:
         cost: CostParams | None = None,
         clock: str = "lockstep",
         iterations_per_sample: int = 6,
-        warmup_s: float = 0.8,
     ) -> CutResult:
         """A cut by DeepMPC: the optimiser in its own process, this process at 1 kHz."""
         import multiprocessing as mp  # noqa: PLC0415
@@ -272,7 +274,7 @@ class ControlLoop:
                 time.sleep(0.01)
             state = self.backend.end_effector_state()
             start = StiffnessController(FIXED, float(state.pose.position[2]), self.period)
-            warm_samples = max(HISTORY, int(round(warmup_s * RATE_HZ)))
+            warm_samples = max(HISTORY, int(round(self.handover_s * RATE_HZ)))
             plan = np.zeros((HORIZON, 3))
             plan_start = [0]
 
@@ -326,7 +328,8 @@ class ControlLoop:
         positions, forces = [state.pose.position.copy()], [np.zeros(3)]
         history = np.zeros((HISTORY, 6))
         history[-1, :3] = state.pose.position
-        window, missed = np.zeros(3), 0
+        window, missed, handover = np.zeros(3), 0, None
+        handover_sample = int(round(self.handover_s * RATE_HZ))
         if publish is not None:
             publish(0, history)
         t0 = time.perf_counter()
@@ -347,6 +350,8 @@ class ControlLoop:
                 window = np.zeros(3)
                 history = np.roll(history, -1, axis=0)
                 history[-1] = np.concatenate([positions[-1], forces[-1]])
+                if progress is not None and len(positions) - 1 == handover_sample:
+                    handover = progress().cut_m
                 if progress is not None:  # judged by the item: a knife that slid off may lie on the board
                     if progress().severed:
                         severed = True
@@ -369,6 +374,9 @@ class ControlLoop:
             depth_m=depth,
             rate_cm_s=100.0 * depth / seconds if seconds > 0 else 0.0,
             missed_deadlines=missed,
+            rate_after_handover_cm_s=None
+            if handover is None or seconds <= self.handover_s
+            else 100.0 * (depth - handover) / (seconds - self.handover_s),
             position=position,
             force=np.array(forces),
         )

@@ -57,9 +57,12 @@ def items(material: str, trials: int, seed: int) -> list[dict]:
     return out
 
 
-def _stats(rates: list[float]) -> dict:
-    a = np.asarray(rates, float)
-    return {"mean_cm_s": float(a.mean()), "std_cm_s": float(a.std(ddof=1)) if len(a) > 1 else 0.0, "n": len(a)}
+def _stats(results: list) -> dict:
+    a = np.asarray([r.rate_cm_s for r in results], float)
+    after = [r.rate_after_handover_cm_s for r in results if r.rate_after_handover_cm_s is not None]
+    return {"mean_cm_s": float(a.mean()), "std_cm_s": float(a.std(ddof=1)) if len(a) > 1 else 0.0, "n": len(a),
+            "through": sum(r.through for r in results),
+            "after_handover_cm_s": float(np.mean(after)) if after else None}  # fmt: skip
 
 
 def measure(
@@ -97,8 +100,7 @@ def measure(
         row: dict = {"material": material, "controllers": {}}
         for controller in CONTROLLERS:
             results = [cut(controller, material, scene) for scene in items(material, trials, seed)]
-            stats = _stats([r.rate_cm_s for r in results])
-            stats["through"] = sum(r.through for r in results)
+            stats = _stats(results)
             row["controllers"][controller] = stats
             examples.setdefault(material, {})[controller] = results[0]
             log(f"{material}: {controller} {stats['mean_cm_s']:.2f} cm/s ({stats['through']}/{trials} through)")
@@ -125,8 +127,7 @@ def measure(
             entry = {"condition": condition, "controllers": {}}
             for controller in ("tuned stiffness", "DeepMPC"):
                 results = [cut(controller, "potato", {**scene, **extra}) for scene in base]
-                entry["controllers"][controller] = {**_stats([r.rate_cm_s for r in results]),
-                                                    "through": sum(r.through for r in results)}  # fmt: skip
+                entry["controllers"][controller] = _stats(results)
             thesis = THESIS_VARIETY[condition]
             entry["thesis"] = {"tuned stiffness": thesis[0], "DeepMPC": thesis[1]}
             table["variety"].append(entry)
@@ -139,6 +140,10 @@ def measure(
 
 def _fmt(v: float | None) -> str:
     return "-" if v is None else f"{v:.1f}"
+
+
+def _fmt2(v: float | None) -> str:
+    return "-" if v is None else f"{v:.2f}"
 
 
 def markdown(table: dict, command: str) -> str:
@@ -166,6 +171,18 @@ def markdown(table: dict, command: str) -> str:
         th = r["thesis"] or {}
         lines.append(f"| {r['material']} | {' | '.join(cells)} | {_fmt(th.get('tuned stiffness'))} | "
                      f"{_fmt(th.get('DeepMPC'))} |")  # fmt: skip
+    lines += [
+        "",
+        "From the hand-over on (DeepMPC's first 0.8 s are the stiffness warm-up that fills the model's history):",
+        "the depth cut after 0.8 s divided by the time after 0.8 s, for every controller (cm/s; '-': no cut",
+        "lasted that long).",
+        "",
+        "| material | generic stiffness | tuned stiffness | DeepMPC |",
+        "|---|---|---|---|",
+    ]
+    for r in table["rows"]:
+        cells = [_fmt2(r["controllers"][c].get("after_handover_cm_s")) for c in CONTROLLERS]
+        lines.append(f"| {r['material']} | {' | '.join(cells)} |")
     if "hardest" in table:
         h = table["hardest"]
         lines += [
