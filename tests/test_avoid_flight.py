@@ -136,3 +136,8 @@ def test_the_vehicle_ignores_malformed_targets_and_parameters():
     v._step(0.02)
     assert np.isfinite(v.p).all() and v.params["SIM_SPEEDUP"] == 1.0 and v.params["SIM_COLLIDED"] == 0.0
     v.link.close()
+
+
+def test_a_bad_mavlink_address_is_one_clear_line(tmp_path):
+    result = runner.invoke(make_app(), ["avoid", "fly", "--address", "nonsense::", "--results", str(tmp_path)])
+    assert result.exit_code == 2 and "cannot open the MAVLink address" in result.stderr

@@ -72,8 +72,12 @@ class AirRobotBackend(Backend):
             self._process = ctx.Process(target=run_vehicle, args=(f"udpin:127.0.0.1:{port}", self._stop), daemon=True)
             self._process.start()
             address = f"udpout:127.0.0.1:{port}"
-        self.link = mavutil.mavlink_connection(address, source_system=255, source_component=190,
-                                               dialect="ardupilotmega")  # fmt: skip
+        try:
+            self.link = mavutil.mavlink_connection(address, source_system=255, source_component=190,
+                                                   dialect="ardupilotmega")  # fmt: skip
+        except (OSError, ValueError) as exc:
+            self._close()
+            raise BadInputError(f"cannot open the MAVLink address {address!r}: {exc}") from None
         self._await("HEARTBEAT", TIMEOUT_S, ping=True)
 
     def _close(self) -> None:
