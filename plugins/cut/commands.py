@@ -201,9 +201,9 @@ def run(robot: str, material: str, knife: str, temperature: float | None, contro
 
 
 def _plot_run(result, png: Path) -> None:
-    import io  # noqa: PLC0415
-
     import matplotlib  # noqa: PLC0415
+
+    from dlrobo.files import figure_png  # noqa: PLC0415
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt  # noqa: PLC0415
@@ -222,10 +222,7 @@ def _plot_run(result, png: Path) -> None:
     fig.suptitle(f"{result.controller} cutting {result.material}: {result.rate_cm_s:.2f} cm/s"
                  + (" (through)" if result.through else " (not through)"))  # fmt: skip
     fig.tight_layout()
-    buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=90)
-    plt.close(fig)
-    atomic_write_bytes(png, buffer.getvalue())
+    atomic_write_bytes(png, figure_png(fig))
 
 
 def rates(robot: str, model: Path, materials: list[str] | None, trials: int, seed: int, seconds: float,

@@ -9,14 +9,16 @@ smoothing and L2 regularisation of the forces, take its gradient with respect to
 (a variant: squared-gradient sums decay by `rho` per iteration and shift with the receding horizon, so
 the step size does not die out over a long cut). Forces stay within the robot's 30 N per axis.
 
-Control process (`ControlLoop.cut`, the caller's process): every 1 ms it reads the knife's state from the
-backend, sends the planned X and Z forces of the current 10 ms sample plus a stiffness hold on Y (the axis
-MPC does not control), and every 10 ms publishes the new sample to the optimiser. A fixed-parameter
-stiffness controller makes the first inward motion while the optimiser warms up on the history (sec.
-3.5, "warm" start). Two clocks: `real` paces the 1 kHz loop to the wall clock and lets the optimiser run
-free (its iteration rate and the control deadlines missed are reported); `lockstep` lets the optimiser
-take exactly `iterations_per_sample` steps on each new sample (and no more) before the control goes on,
-so a run is reproducible whatever else the machine is doing.
+Control process (`ControlLoop.deepmpc`, the caller's process): every 1 ms it reads the knife's state from
+the backend, sends the planned X and Z forces of the current 10 ms sample plus a stiffness hold on Y (the
+axis MPC does not control), and every 10 ms publishes the new sample to the optimiser. A fixed-parameter
+stiffness controller makes the first inward motion (0.8 s: the history the model needs) while the
+optimiser warms up on it (sec. 3.5, "warm" start). `ControlLoop.stiffness` runs the baselines.
+
+Two clocks: `real` paces the 1 kHz loop to the wall clock and lets the optimiser run free (its iteration
+rate and the control deadlines missed are reported); `lockstep` lets the optimiser take exactly
+`iterations_per_sample` steps on each new sample (and no more) before the control goes on, so a run is
+reproducible whatever else the machine is doing.
 
 Cost (eqs 3.15-3.17), positions in metres, the sawing range centred on the item (P_x* = 0), d_s its half
 width (2 cm: the 4 cm range of the data collection), lambda the margin:

@@ -117,7 +117,7 @@ class CutTask(Task):
             knife: Annotated[str, typer.Option(help="Knife in the gripper.")] = "paring",
             temperature: Annotated[
                 float | None, typer.Option(help="Item temperature, C (default: the material's).")
-            ] = (None),
+            ] = None,
             controller: Annotated[Controller, typer.Option(help="deepmpc, or a stiffness baseline.")] = (
                 Controller.deepmpc
             ),
@@ -126,7 +126,7 @@ class CutTask(Task):
             ),
             clock: Annotated[
                 Clock, typer.Option(help="real: 1 kHz paced to the wall clock; lockstep: reproducible.")
-            ] = (Clock.real),
+            ] = Clock.real,
             iterations_per_sample: Annotated[int, typer.Option(help="Lockstep: AdaGrad steps per 10 ms.")] = 6,
             seconds: Annotated[float, typer.Option(help="Longest cut, s.")] = 10.0,
             materials: Annotated[Path | None, typer.Option(help="TOML file of extra materials and knives.")] = None,
