@@ -54,6 +54,7 @@ class AirRobotBackend(Backend):
         self.link_errors = 0
         self.image_retries = 0
         self._frames = 0
+        self._last_ping = 0.0
         self._state = VehicleState(np.zeros(3), np.zeros(3))
 
     # -- life cycle -------------------------------------------------------------------------------
@@ -78,7 +79,7 @@ class AirRobotBackend(Backend):
         except (OSError, ValueError) as exc:
             self._close()
             raise BadInputError(f"cannot open the MAVLink address {address!r}: {exc}") from None
-        self._await("HEARTBEAT", TIMEOUT_S, ping=True)
+        self._await("HEARTBEAT", TIMEOUT_S, accept=lambda m: m.get_srcSystem() != 255)
 
     def _close(self) -> None:
         if self.link is not None:
@@ -93,10 +94,12 @@ class AirRobotBackend(Backend):
 
     # -- MAVLink helpers ----------------------------------------------------------------------------
     def _ping(self) -> None:
-        m = self.link.mav
-        m.heartbeat_send(6, 8, 0, 0, 0)  # MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID
+        self.link.mav.heartbeat_send(6, 8, 0, 0, 0)  # MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID
+        self._last_ping = time.monotonic()
 
     def _recv(self, timeout: float):
+        if time.monotonic() - self._last_ping > 1.0:  # a ground station's heartbeat, at 1 Hz throughout
+            self._ping()
         msg = self.link.recv_match(blocking=True, timeout=timeout)
         if msg is None:
             return None
@@ -115,13 +118,9 @@ class AirRobotBackend(Backend):
             self._state = VehicleState(self._state.position_ned, self._state.velocity_ned, armed, self._state.timestamp)
         return msg
 
-    def _await(self, kind: str, timeout: float, ping: bool = False, accept=lambda msg: True):
+    def _await(self, kind: str, timeout: float, accept=lambda msg: True):
         deadline = time.monotonic() + timeout
-        last_ping = 0.0
         while time.monotonic() < deadline:
-            if ping and time.monotonic() - last_ping > 0.5:
-                self._ping()
-                last_ping = time.monotonic()
             if self._process is not None and not self._process.is_alive():
                 raise LinkError("the AirRobot simulator process died")
             msg = self._recv(0.1)
