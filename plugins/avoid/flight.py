@@ -27,6 +27,7 @@ flown without looking at the image, says what perception adds.
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -149,8 +150,11 @@ def trials(
                 if ideal is not None:
                     break
                 redrawn += 1
-            image = vehicle.capture_image()
+            t0 = time.perf_counter()
+            image = vehicle.capture_image()  # rendered by the vehicle, sent over MAVLink
+            t1 = time.perf_counter()
             labels = detect(image, cls)
+            t2 = time.perf_counter()
             chosen, safe = choose(labels, masks, order, threshold)
             overall = fly(vehicle, chosen) if chosen is not None else False
             if ideal == chosen:
@@ -170,7 +174,8 @@ def trials(
                 blind = fly(vehicle, first)
             r = {"seed": trial_seed, "chosen": chosen, "ideal": ideal, "safe": safe, "true_safe": true_safe,
                  "classification": safe == true_safe, "motion": chosen == ideal, "overall": overall,
-                 "library": library, "blind": blind, "obstacle_fraction": float(labels.mean())}  # fmt: skip
+                 "library": library, "blind": blind, "obstacle_fraction": float(labels.mean()),
+                 "frame_s": t1 - t0, "detect_s": t2 - t1}  # fmt: skip
             results.append(r)
             if k == 0:
                 examples[cls] = (image, labels, truth, masks.get(chosen))
@@ -185,7 +190,10 @@ def trials(
         })  # fmt: skip
     total = sum(r["tests"] for r in rows)
     summary = {key: sum(r[key] * r["tests"] for r in rows) / total for key in KEYS}
-    return {"rows": rows, "total": {"tests": total, **summary}, "threshold": threshold, "seed": seed,
+    every = [t for r in rows for t in r["trials"]]
+    timing = {"frame_s": float(np.median([t["frame_s"] for t in every])),
+              "detect_s": float(np.median([t["detect_s"] for t in every]))}  # fmt: skip
+    return {"rows": rows, "total": {"tests": total, **summary}, "timing": timing, "threshold": threshold, "seed": seed,
             "link_errors": vehicle.link_errors, "image_retries": vehicle.image_retries,
             "examples": examples}  # fmt: skip
 
@@ -219,7 +227,9 @@ def markdown(table: dict, command: str) -> str:
         f"{tot['overall']:.2f} / 0.962 | {tot['library']:.2f} | {tot['blind']:.2f} | | |",
         "",
         f"A motion is unsafe from {table['threshold']} obstacle pixels inside its mask; MAVLink link errors "
-        f"{table['link_errors']}, image re-requests {table['image_retries']}.",
+        f"{table['link_errors']}, image re-requests {table['image_retries']}. Median time from the request to a",
+        f"decoded frame (rendered by the simulator, sent in chunks over MAVLink) {table['timing']['frame_s']:.2f} s;",
+        f"labelling it (features, spiking BP on the emulator) {table['timing']['detect_s']:.3f} s.",
         "",
         f"Command: `{command}`",
         "",
