@@ -141,3 +141,22 @@ def test_the_vehicle_ignores_malformed_targets_and_parameters():
 def test_a_bad_mavlink_address_is_one_clear_line(tmp_path):
     result = runner.invoke(make_app(), ["avoid", "fly", "--address", "nonsense::", "--results", str(tmp_path)])
     assert result.exit_code == 2 and "cannot open the MAVLink address" in result.stderr
+
+
+def test_the_series_course_has_a_fence_then_a_pole_and_starts_below_the_fence():
+    from dlrobo_sapien.outdoor import sample_series
+
+    scene = sample_series(np.random.default_rng(0))
+    fence, pole = (t for t in scene.things if t.obstacle)
+    assert (fence.kind, pole.kind) == ("fences", "poles")
+    assert 4.0 <= scene.obstacle_distance_m <= 6.0 and 12.0 <= pole.parts[0].position[0] <= 15.0
+    assert scene.camera_eye[2] < max(p.position[2] + p.size[2] for p in fence.parts)
+
+
+def test_avoid_fly_series_writes_fig_4_8(tmp_path):
+    result = runner.invoke(make_app(), ["avoid", "fly", "--series", "--trials", "1", "--results", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    table = json.loads((tmp_path / "avoid-series.json").read_text())
+    (run,) = table["runs"]
+    assert run["outcome"] in ("through", "collided", "held", "stopped") and run["motions"]
+    assert len(run["path_ned"]) >= 2 and (tmp_path / "avoid-series.png").stat().st_size > 1000

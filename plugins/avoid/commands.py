@@ -308,8 +308,10 @@ def benchmark(chip_for: ChipFor, models: Path, json_out: Path | None) -> dict:
 
 
 def fly_trials(vehicle, chip, classes: tuple[str, ...], trials: int, seed: int, threshold: int, speedup: float,
-               cardinality: int, models: Path, results: Path, json_out: Path | None) -> dict:  # fmt: skip
-    """Table 4.2 on the simulated AirRobot: detect, choose a motion, fly it, for `trials` scenes per class."""
+               cardinality: int, models: Path, results: Path, json_out: Path | None,
+               series: bool = False) -> dict:  # fmt: skip
+    """Table 4.2 on the simulated AirRobot: detect, choose a motion, fly it, for `trials` scenes per class
+    (or, `series`, `trials` fence-then-pole courses as in Fig. 4.8)."""
     from dlrobo_avoid import flight  # noqa: PLC0415
 
     if trials < 1 or threshold < 1 or speedup <= 0:
@@ -327,6 +329,12 @@ def fly_trials(vehicle, chip, classes: tuple[str, ...], trials: int, seed: int, 
         rates, _, _ = spiking_bp(chip, [bundle.model(cls, 3, cardinality)], scaled, settings)
         return (rates[0] > settings.threshold).astype(float)
 
+    if series:
+        table = flight.series(vehicle, detect, trials, seed, threshold, speedup, log=console.print)
+        paths = flight.write_series(table, results, command_line(), json_out)
+        console.print(f"{len(table['runs'])} courses: {table['success']:.0%} passed; wrote "
+                      + ", ".join(str(p) for p in paths))  # fmt: skip
+        return table
     table = flight.trials(vehicle, detect, classes, trials, seed, threshold, speedup, log=console.print)
     paths = flight.write(table, results, command_line(), json_out)
     tot = table["total"]

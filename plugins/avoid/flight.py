@@ -198,6 +198,116 @@ def trials(
             "examples": examples}  # fmt: skip
 
 
+#: Fig. 4.8: the fence and pole models run on every frame, a motion must be safe under both
+SERIES_MODELS = ("fences", "poles")
+SERIES_ORDER = ("forwards", "diagonal-left", "diagonal-right", "upwards")
+COURSE_M, MAX_STEPS = 25.0, 6
+
+
+def series(vehicle, detect, runs: int, seed: int, threshold: int, speedup: float, log=print) -> dict:
+    """Fig. 4.8's experiment: a fence then a pole on the way; at each stop one frame, both class models,
+    the first motion safe under both (forwards, diagonal-left, diagonal-right, upwards), flown, the heading
+    kept north; success when the vehicle is 25 m on without touching anything, within 6 motions."""
+    camera = CameraModel(**vehicle.camera_model)
+    masks = {m: motion_mask(camera, m) for m in MOTIONS}
+    results, example = [], None
+    for k in range(runs):
+        vehicle.reset(seed=seed * 1000 + k, obstacle_class="series", speedup=speedup)
+        start = vehicle.vehicle_state().position_ned
+        path, steps, outcome = [start.tolist()], [], "stopped"
+        for _ in range(MAX_STEPS):
+            image = vehicle.capture_image()
+            labels = {m: detect(image, m) for m in SERIES_MODELS}
+            safe = {mo: all(blocked_pixels(labels[m], masks[mo]) < threshold for m in SERIES_MODELS)
+                    for mo in SERIES_ORDER}  # fmt: skip
+            chosen = next((mo for mo in SERIES_ORDER if safe[mo]), None)
+            steps.append(chosen or "hold")
+            if example is None:
+                example = (image, labels, masks.get(chosen), chosen)
+            if chosen is None:
+                outcome = "held"
+                break
+            for target in waypoints(chosen, vehicle.vehicle_state().position_ned):
+                path.append(vehicle.fly_to(target).position_ned.tolist())
+            if vehicle.collided():
+                outcome = "collided"
+                break
+            if path[-1][0] - start[0] >= COURSE_M:
+                outcome = "through"
+                break
+        travelled = float(path[-1][0] - start[0])
+        results.append({"seed": seed * 1000 + k, "motions": steps, "outcome": outcome, "travelled_m": travelled,
+                        "path_ned": path})  # fmt: skip
+        log(f"course {k + 1}/{runs}: {' -> '.join(steps)}; {outcome} after {travelled:.1f} m")
+    return {"runs": results, "success": float(np.mean([r["outcome"] == "through" for r in results])),
+            "threshold": threshold, "seed": seed, "course_m": COURSE_M, "link_errors": vehicle.link_errors,
+            "example": example}  # fmt: skip
+
+
+def series_markdown(table: dict, command: str) -> str:
+    runs = table["runs"]
+    counts = {o: sum(r["outcome"] == o for r in runs) for o in ("through", "collided", "held", "stopped")}
+    lines = [
+        "# Obstacles in series (thesis Fig. 4.8)",
+        "",
+        "Produced by `dlrobo avoid fly --series`: the simulated AirRobot starts below the top of a fence 4-6 m",
+        "ahead, with a light pole 12-15 m ahead near its line of flight. At every stop it takes one frame, runs the",
+        "fence and pole models (spiking BP on the chip emulator), flies the first motion both call safe",
+        "(forwards, diagonal-left, diagonal-right, upwards) and keeps heading north; a course is passed when the",
+        f"vehicle is {table['course_m']:.0f} m on without touching anything, within {MAX_STEPS} motions. Thesis: one",
+        "course on the real robot (up over the fence, stop at the pole, diagonally right, forwards; about 25 m).",
+        "",
+        f"Passed {counts['through']} of {len(runs)} ({table['success']:.2f}); touched an obstacle "
+        f"{counts['collided']}; held (no safe motion) {counts['held']}; out of motions {counts['stopped']}.",
+        "",
+        "| course | motions | outcome | metres on |",
+        "|---|---|---|---|",
+    ]
+    for r in runs:
+        lines.append(f"| {r['seed']} | {' -> '.join(r['motions'])} | {r['outcome']} | {r['travelled_m']:.1f} |")
+    lines += ["", f"Command: `{command}`", ""]
+    return "\n".join(lines)
+
+
+def series_figure(table: dict) -> bytes:
+    import matplotlib  # noqa: PLC0415
+
+    matplotlib.use("Agg")
+    import cv2  # noqa: PLC0415
+    import matplotlib.pyplot as plt  # noqa: PLC0415
+
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 4), gridspec_kw={"width_ratios": [1.4, 1]})
+    colours = {"through": "tab:blue", "collided": "tab:red", "held": "tab:orange", "stopped": "tab:gray"}
+    for r in table["runs"]:
+        p = np.asarray(r["path_ned"])
+        ax.plot(p[:, 0], -p[:, 1], "-o", ms=3, color=colours[r["outcome"]], alpha=0.7)
+    ax.axvspan(4, 6, color="tab:brown", alpha=0.15, label="fence (4-6 m)")
+    ax.axvspan(12, 15, color="0.5", alpha=0.15, label="pole (12-15 m)")
+    ax.set_xlabel("north (m)")
+    ax.set_ylabel("west (m)")
+    ax.set_title("paths (blue passed, red touched, orange held)", fontsize=9)
+    ax.legend(fontsize=7)
+    image, labels, mask, chosen = table["example"]
+    h, w = image.shape[:2]
+    over = image.astype(np.float32)
+    for m, colour in zip(SERIES_MODELS, ([255, 220, 40], [60, 120, 255]), strict=True):
+        big = cv2.resize(labels[m].astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST).astype(bool)
+        over[big] = 0.5 * over[big] + 0.5 * np.array(colour)
+    ax2.imshow(over.astype(np.uint8))
+    if mask is not None:
+        ax2.contour(mask, levels=[0.5], colors="white", linewidths=1.2)
+    ax2.set_title(f"first stop: fence (yellow), pole (blue) -> {chosen or 'hold'}", fontsize=9)
+    ax2.axis("off")
+    fig.tight_layout()
+    return figure_png(fig)
+
+
+def write_series(table: dict, results: Path, command: str, json_out: Path | None = None) -> list[Path]:
+    serial = {**{k: v for k, v in table.items() if k != "example"}, "command": command}
+    return write_results(results, "avoid-series", serial, series_markdown(table, command), series_figure(table),
+                         json_out)  # fmt: skip
+
+
 def markdown(table: dict, command: str) -> str:
     lines = [
         "# Obstacle avoidance by the aerial robot (thesis sec. 4.6.2, Table 4.2)",

@@ -155,6 +155,9 @@ class AvoidTask(Task):
             models: Annotated[Path | None, typer.Option(help="Model bundle (default: the one shipped).")] = None,
             results: Annotated[Path, typer.Option(help="Where the table and figure go.")] = RESULTS,
             json_out: Annotated[Path | None, typer.Option("--json", help="Also write the table as JSON here.")] = None,
+            series: Annotated[bool, typer.Option(help="Fig. 4.8: fence-then-pole courses, both models at once.")] = (
+                False
+            ),
         ) -> None:
             """Fly the aerial robot through obstacles, steering by the manoeuvre library (Table 4.2)."""
             registry = registry_of(ctx)
@@ -167,7 +170,7 @@ class AvoidTask(Task):
             vehicle.connect()
             try:
                 fly_trials(vehicle, chip, tuple(obstacle or ("trees", "fences", "poles")), trials, seed, threshold,
-                           speedup, cardinality, models or SHIPPED_MODELS, results, json_out)  # fmt: skip
+                           speedup, cardinality, models or SHIPPED_MODELS, results, json_out, series)  # fmt: skip
             finally:
                 vehicle.close()
 

@@ -40,7 +40,7 @@ CAMERA_PITCH_RAD = -0.10  # the camera looks slightly down
 CAMERA = {"width": 320, "height": 240, "fov_x_rad": math.radians(62.0), "pitch_rad": CAMERA_PITCH_RAD}
 GUIDED = 4  # ArduCopter custom mode
 IMAGE_PAYLOAD = 253
-CLASSES = ("trees", "buildings", "poles", "fences")
+CLASSES = ("trees", "buildings", "poles", "fences", "series")  # SIM_CLASS: 0..3 the dataset's, 4 Fig. 4.8's course
 PARAMS = ("SIM_SEED", "SIM_CLASS", "SIM_RESET", "SIM_SPEEDUP", "SIM_COLLIDED")
 
 
@@ -77,11 +77,12 @@ def primitives(scene) -> list[Primitive]:
 
 
 def sample(seed: int, obstacle_class: str):
-    """The flight scene for a seed: the dataset's outdoor scene (obstacles 2-10 m ahead), the vehicle at
-    its camera's position, heading north (world +x)."""
-    from dlrobo_sapien.outdoor import sample_scene  # noqa: PLC0415
+    """The flight scene for a seed: the dataset's outdoor scene (obstacles 2-10 m ahead), or for "series"
+    the fence-then-pole course of Fig. 4.8; the vehicle at its camera's position, heading north (+x)."""
+    from dlrobo_sapien.outdoor import sample_scene, sample_series  # noqa: PLC0415
 
-    scene = sample_scene(np.random.default_rng([seed, CLASSES.index(obstacle_class), 7]), obstacle_class)
+    rng = np.random.default_rng([seed, CLASSES.index(obstacle_class), 7])
+    scene = sample_series(rng) if obstacle_class == "series" else sample_scene(rng, obstacle_class)
     return replace(scene, camera_eye=(0.0, 0.0, float(scene.camera_eye[2])))
 
 

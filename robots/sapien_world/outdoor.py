@@ -13,7 +13,7 @@ rendered depth, before sensor noise is added.
 from __future__ import annotations
 
 import tempfile
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -182,6 +182,26 @@ def sample_scene(rng: np.random.Generator, obstacle_class: str) -> OutdoorScene:
         obstacle_distance_m=distance,
         meta={"camera_height_m": height, "autumn": autumn, "count": int(count)},
     )
+
+
+def sample_series(rng: np.random.Generator) -> OutdoorScene:
+    """Fig. 4.8's course: a fence across the way 4-6 m ahead, then a light pole 12-15 m ahead near the
+    line of flight, in a scene like the dataset's (light, ground, distant clutter); the camera starts below
+    the fence's top. Both are labelled obstacles (foreground)."""
+    base = sample_scene(rng, "fences")
+    fence_x, pole_x = float(rng.uniform(4.0, 6.0)), float(rng.uniform(12.0, 15.0))
+    autumn = float(base.meta["autumn"])
+    fence = _fence(rng, fence_x, float(rng.uniform(-1.0, 1.0)), True)
+    pole = _pole(rng, pole_x, float(rng.uniform(-0.6, 0.6)), True)
+    clutter = [t for t in base.things if not t.obstacle and not (0.0 < t.parts[0].position[0] < 20.0)]
+    top = max(p.position[2] + p.size[2] for p in fence.parts)
+    height = float(max(1.0, top - rng.uniform(0.3, 0.6)))
+    pitch = float(rng.uniform(-0.2, -0.05))
+    eye = (0.0, 0.0, height)
+    target = (float(np.cos(pitch)), 0.0, height + float(np.sin(pitch)))
+    meta = {**base.meta, "camera_height_m": height, "autumn": autumn, "count": 2, "course": "fence, pole"}
+    return replace(base, obstacle_class="series", things=[fence, pole, *clutter], camera_eye=eye,
+                   camera_target=target, obstacle_distance_m=fence_x, meta=meta)  # fmt: skip
 
 
 # -- building and rendering in SAPIEN -----------------------------------------------------------------
