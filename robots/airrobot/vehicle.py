@@ -27,6 +27,7 @@ z = down = -z.
 from __future__ import annotations
 
 import math
+import os
 import time
 from dataclasses import dataclass, replace
 
@@ -235,11 +236,12 @@ class Vehicle:
         elif kind == "DATA_TRANSMISSION_HANDSHAKE" and msg.size == 0:  # a request
             self._image(int(msg.type))
 
-    def serve(self, stop=None) -> None:
+    def serve(self, stop=None, parent: int | None = None) -> None:
+        """Run until `stop` is set or, when `parent` is given, that process is gone (no orphan vehicles)."""
         dt = 1.0 / PHYSICS_HZ
         next_tick = time.monotonic()
         last_beat, last_tele, sim_time = 0.0, 0.0, 0.0
-        while stop is None or not stop.is_set():
+        while (stop is None or not stop.is_set()) and (parent is None or os.getppid() == parent):
             while True:
                 msg = self.link.recv_match(blocking=False)
                 if msg is None:
@@ -263,5 +265,5 @@ class Vehicle:
 
 
 def run_vehicle(address: str, stop=None) -> None:
-    """Entry point of the simulator process."""
-    Vehicle(address).serve(stop)
+    """Entry point of the simulator process (it stops with its parent)."""
+    Vehicle(address).serve(stop, parent=os.getppid())
