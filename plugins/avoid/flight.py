@@ -125,6 +125,15 @@ def fly(vehicle, motion: str) -> bool:
     return not vehicle.collided()
 
 
+def _fly_each(vehicle, scene: dict, flown: dict, motions) -> None:
+    """Fill in `flown` (motion -> flown without touching anything; holding is no success) for motions not
+    flown yet, each from the same hover after a reset."""
+    for motion in motions:
+        if motion not in flown:
+            vehicle.reset(**scene)
+            flown[motion] = fly(vehicle, motion)
+
+
 def trials(
     vehicle,
     detect: Callable[[np.ndarray, str], np.ndarray],
@@ -156,22 +165,10 @@ def trials(
             labels = detect(image, cls)
             t2 = time.perf_counter()
             chosen, safe = choose(labels, masks, order, threshold)
-            overall = fly(vehicle, chosen) if chosen is not None else False
-            if ideal == chosen:
-                library = overall if chosen is not None else False
-            elif ideal is None:
-                library = False
-            else:
-                vehicle.reset(seed=trial_seed, obstacle_class=cls, speedup=speedup)
-                library = fly(vehicle, ideal)
-            first = order[0]  # the blind baseline: the preferred motion, whatever the image shows
-            if first == chosen:
-                blind = overall
-            elif first == ideal:
-                blind = library
-            else:
-                vehicle.reset(seed=trial_seed, obstacle_class=cls, speedup=speedup)
-                blind = fly(vehicle, first)
+            flown = {None: False, **({chosen: fly(vehicle, chosen)} if chosen is not None else {})}
+            scene = {"seed": trial_seed, "obstacle_class": cls, "speedup": speedup}
+            _fly_each(vehicle, scene, flown, (ideal, order[0]))  # the ground truth's choice; blind: the first
+            overall, library, blind = flown[chosen], flown[ideal], flown[order[0]]
             r = {"seed": trial_seed, "chosen": chosen, "ideal": ideal, "safe": safe, "true_safe": true_safe,
                  "classification": safe == true_safe, "motion": chosen == ideal, "overall": overall,
                  "library": library, "blind": blind, "obstacle_fraction": float(labels.mean()),
