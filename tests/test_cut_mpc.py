@@ -45,11 +45,43 @@ def test_adagrad_steps_lower_the_cost_and_keep_the_forces_where_the_model_saw_da
     pos, force = _history()
     cost = CostParams()
     opt = ForceOptimiser(_tiny_model(), cost)
+    opt.observe(pos, force)
     opt.shift(HORIZON, force)
-    costs = [opt.iterate(pos, force, force[-1]) for _ in range(40)]
+    costs = [opt.iterate() for _ in range(40)]
     assert costs[-1] < costs[0]
     assert np.abs(opt.plan[:, 0]).max() <= cost.fx_max_n
     assert opt.plan[:, 2].min() >= cost.fz_min_n and opt.plan[:, 2].max() <= cost.fz_max_n
+
+
+@pytest.mark.parametrize("recurrent", [True, False])
+def test_the_hand_written_rollout_and_its_gradient_match_torch(recurrent):
+    from dlrobo_cut.rollout import blocks_of, positions
+
+    pos, force = _history()
+    model = _tiny_model(1).double()
+    model.recurrent = recurrent
+    torch.nn.init.normal_(model.W_ll.weight, 0.0, 0.3)  # a recurrence that is not zero
+    cost = CostParams(margin_m=0.03)  # the sawing term active on this history
+    opt = ForceOptimiser(model, cost)
+    opt.observe(pos, force)
+    opt.shift(HORIZON, force)
+    plan = opt.plan + np.random.default_rng(0).normal(0.0, 3.0, opt.plan.shape)
+    value, grad = opt.cost_and_grad(plan)
+
+    t_plan = torch.from_numpy(plan).requires_grad_(True)
+    t_pos = opt.predict(pos, force, t_plan)
+    v_last, latent, anchor, _ = opt._known
+    x_blocks, _ = opt.rollout.forward(v_last, latent, blocks_of(plan))
+    assert np.allclose(positions(x_blocks, anchor), t_pos.detach().numpy(), atol=1e-10)
+    c = cost
+    excess = torch.clamp((t_pos[:, 0] - c.saw_centre_m).abs() - c.saw_half_range_m + c.margin_m, min=0.0)
+    xz = torch.cat([torch.from_numpy(force[-1][None]), t_plan], 0)[:, (0, 2)]
+    d1, d2 = xz[1:] - xz[:-1], xz[2:] - 2 * xz[1:-1] + xz[:-2]
+    total = (t_pos[:, 2].sum() + c.gamma * t_pos[-1, 2] + c.beta * (excess**2).sum() + c.smooth1 * (d1**2).sum()
+             + c.smooth2 * (d2**2).sum() + c.l2 * (xz[1:] ** 2).sum())  # fmt: skip
+    (t_grad,) = torch.autograd.grad(total, t_plan)
+    assert float(excess.max().detach()) > 0 and value == pytest.approx(float(total.detach()), rel=1e-10)
+    assert np.allclose(grad, t_grad.numpy(), rtol=1e-8, atol=1e-12)
 
 
 def test_the_optimiser_predicts_exactly_what_cut_predict_does_on_a_recorded_cut(tmp_path):

@@ -5,7 +5,8 @@ Optimisation process (`optimise_forever`, its own OS process): it loads the mode
 read the newest 0.8 s of 100 Hz history (positions, mean force per sample), predict the next T = 5 blocks
 (0.5 s) from the planned future forces, compute the cost of eqs 3.15-3.17 plus first- and second-order
 smoothing and L2 regularisation of the forces, take its gradient with respect to the planned forces
-(back-propagation through time as in Algorithm 1; here by torch's autograd), and take one AdaGrad step
+(back-propagation through time as in Algorithm 1, written out in numpy in `dlrobo_cut.rollout`, the
+latent state after the known history computed once per sample), and take one AdaGrad step
 (a variant: squared-gradient sums decay by `rho` per iteration and shift with the receding horizon, so
 the step size does not die out over a long cut). Forces stay within the robot's 30 N per axis.
 
@@ -15,10 +16,11 @@ axis MPC does not control), and every 10 ms publishes the new sample to the opti
 stiffness controller makes the first inward motion (0.8 s: the history the model needs) while the
 optimiser warms up on it (sec. 3.5, "warm" start). `ControlLoop.stiffness` runs the baselines.
 
-Two clocks: `real` paces the 1 kHz loop to the wall clock and lets the optimiser run free (its iteration
-rate and the control deadlines missed are reported); `lockstep` lets the optimiser take exactly
-`iterations_per_sample` steps on each new sample (and no more) before the control goes on, so a run is
-reproducible whatever else the machine is doing.
+The optimiser takes at most `iterations_per_sample` steps on each 10 ms sample (more steps exploit the
+model's errors more: 12 a sample cut slower than 4-6 on held-out items). Two clocks: `real` paces the
+1 kHz loop to the wall clock and never waits for the optimiser (its rate and the control deadlines
+missed are reported); `lockstep` waits until the optimiser has taken exactly that many steps on each new
+sample before the control goes on, so a run is reproducible whatever else the machine is doing.
 
 Cost (eqs 3.15-3.17), positions in metres, the sawing range centred on the item (P_x* = 0), d_s its half
 width (2 cm: the 4 cm range of the data collection), lambda the margin:
@@ -74,17 +76,18 @@ class CostParams:
 
 
 class ForceOptimiser:
-    """The receding-horizon plan of future forces (HORIZON x 3, N) and its AdaGrad state."""
+    """The receding-horizon plan of future forces (HORIZON x 3, N) and its AdaGrad state. `observe` takes
+    each new sample's history, `iterate` takes one step on the plan (Algorithm 1, `dlrobo_cut.rollout`)."""
 
     def __init__(self, model: Any, cost: CostParams, force_limit_n: float = 30.0) -> None:
-        import torch  # noqa: PLC0415
+        from dlrobo_cut.rollout import Rollout  # noqa: PLC0415
 
-        self.torch, self.model, self.cost, self.limit = torch, model, cost, force_limit_n
-        for p in model.parameters():
-            p.requires_grad_(False)
+        self.model, self.cost, self.limit = model, cost, force_limit_n
+        self.rollout = Rollout(model)
         self.plan: np.ndarray | None = None
         self.g2 = np.zeros((HORIZON, 3))
         self.last_cost = math.nan
+        self._known: tuple | None = None
 
     def shift(self, samples: int, history_force: np.ndarray) -> None:
         """Advance the plan by `samples` 10 ms samples (the first plan: the last block's mean force)."""
@@ -96,44 +99,68 @@ class ForceOptimiser:
             self.g2 = np.concatenate([self.g2[samples:], np.repeat(self.g2[-1:], samples, axis=0)])
         self.plan[:, 1] = history_force[-B:, 1].mean()  # Y is held by the control process
 
+    def observe(self, history_pos: np.ndarray, history_force: np.ndarray) -> None:
+        """A new sample: the known blocks, the latent state after them, the anchor and the current force."""
+        from dlrobo_cut.data import to_blocks  # noqa: PLC0415
+
+        rel, forces, _ = to_blocks(history_pos[None], history_force[None])
+        v = np.concatenate([rel, forces], -1)[0]
+        self._known = (v[-1], self.rollout.warm(v), history_pos[-1].astype(float), history_force[-1].astype(float))
+
     def predict(self, history_pos: np.ndarray, history_force: np.ndarray, plan):
-        """Absolute predicted positions (HORIZON, 3) of the plan (a tensor), differentiable in it."""
-        torch = self.torch
+        """Absolute predicted positions (HORIZON, 3) of a plan (a tensor) by the torch model, differentiable
+        in it: the reference the hand-written rollout is tested against (and `cut predict`'s path)."""
+        import torch  # noqa: PLC0415
+
         from dlrobo_cut.data import to_blocks  # noqa: PLC0415
         from dlrobo_cut.model import chained  # noqa: PLC0415
 
-        rel, forces, anchor = to_blocks(history_pos[None], history_force[None])  # (1, 7, 3B) each
-        v = torch.from_numpy(np.concatenate([rel, forces], -1)).float()
+        rel, forces, _ = to_blocks(history_pos[None], history_force[None])  # (1, 7, 3B) each
+        dtype = next(self.model.parameters()).dtype
+        v = torch.from_numpy(np.concatenate([rel, forces], -1)).to(dtype)
         future = plan.reshape(1, FUTURE_BLOCKS, B, 3).transpose(-1, -2).reshape(1, FUTURE_BLOCKS, 3 * B)
-        u = torch.cat([torch.from_numpy(forces).float(), future], dim=1)
-        pred = self.model(v, u)
-        return chained(pred)[0] + torch.from_numpy(history_pos[-1]).float()
+        u = torch.cat([torch.from_numpy(forces).to(dtype), future.to(dtype)], dim=1)
+        return chained(self.model(v, u))[0] + torch.from_numpy(history_pos[-1]).to(dtype)
 
-    def iterate(self, history_pos: np.ndarray, history_force: np.ndarray, current_force: np.ndarray) -> float:
-        """One AdaGrad step on the plan; returns the cost before the step."""
-        torch, c = self.torch, self.cost
-        plan = torch.from_numpy(self.plan).float().requires_grad_(True)
-        pos = self.predict(history_pos, history_force, plan)
-        excess = torch.clamp((pos[:, 0] - c.saw_centre_m).abs() - c.saw_half_range_m + c.margin_m, min=0.0)
-        xz = torch.cat([torch.from_numpy(current_force[None]).float(), plan], 0)[:, (0, 2)]
+    def cost_and_grad(self, plan: np.ndarray) -> tuple[float, np.ndarray]:
+        """The MPC cost of a plan and its gradient (HORIZON, 3), for the history last observed."""
+        from dlrobo_cut.rollout import blocks_of, plan_of, positions, positions_grad  # noqa: PLC0415
+
+        c = self.cost
+        v_last, latent, anchor, current = self._known
+        x_blocks, tape = self.rollout.forward(v_last, latent, blocks_of(plan))
+        pos = positions(x_blocks, anchor)
+        off = pos[:, 0] - c.saw_centre_m
+        excess = np.maximum(np.abs(off) - c.saw_half_range_m + c.margin_m, 0.0)
+        xz = np.vstack([current[None, (0, 2)], plan[:, (0, 2)]])
         d1, d2 = xz[1:] - xz[:-1], xz[2:] - 2 * xz[1:-1] + xz[:-2]
-        total = (
-            pos[:, 2].sum()
-            + c.gamma * pos[-1, 2]
-            + c.beta * (excess**2).sum()
-            + c.smooth1 * (d1**2).sum()
-            + c.smooth2 * (d2**2).sum()
-            + c.l2 * (xz[1:] ** 2).sum()
-        )
-        (grad,) = torch.autograd.grad(total, plan)
-        g = grad.double().numpy()
+        total = (pos[:, 2].sum() + c.gamma * pos[-1, 2] + c.beta * (excess**2).sum() + c.smooth1 * (d1**2).sum()
+                 + c.smooth2 * (d2**2).sum() + c.l2 * (xz[1:] ** 2).sum())  # fmt: skip
+        g_pos = np.zeros_like(pos)
+        g_pos[:, 2] = 1.0
+        g_pos[-1, 2] += c.gamma
+        g_pos[:, 0] = 2 * c.beta * excess * np.sign(off)
+        grad = plan_of(self.rollout.backward(tape, positions_grad(g_pos)))
+        g_xz = np.zeros_like(xz)
+        g_xz[1:] += 2 * c.smooth1 * d1
+        g_xz[:-1] -= 2 * c.smooth1 * d1
+        g_xz[2:] += 2 * c.smooth2 * d2
+        g_xz[1:-1] -= 4 * c.smooth2 * d2
+        g_xz[:-2] += 2 * c.smooth2 * d2
+        g_xz[1:] += 2 * c.l2 * xz[1:]
+        grad[:, (0, 2)] += g_xz[1:]
+        return float(total), grad
+
+    def iterate(self) -> float:
+        """One AdaGrad step on the plan; returns the cost before the step."""
+        c = self.cost
+        self.last_cost, g = self.cost_and_grad(self.plan)
         g[:, 1] = 0.0
         self.g2 = c.rho * self.g2 + g**2
         plan = self.plan - c.step_n * g / (np.sqrt(self.g2) + 1e-12)
         plan[:, 0] = np.clip(plan[:, 0], -min(c.fx_max_n, self.limit), min(c.fx_max_n, self.limit))
         plan[:, 2] = np.clip(plan[:, 2], max(c.fz_min_n, -self.limit), min(c.fz_max_n, self.limit))
         self.plan = plan
-        self.last_cost = float(total.detach())
         return self.last_cost
 
 
@@ -190,9 +217,10 @@ def optimise_forever(shm_name: str, lock, model_path: str, cost: dict, force_lim
                 time.sleep(2e-5)
                 continue
             if sample != seen:
+                opt.observe(history[:, :3], history[:, 3:])
                 opt.shift(sample - seen if seen >= 0 else HORIZON, history[:, 3:])
                 seen, fresh = sample, 0
-            cost = opt.iterate(history[:, :3], history[:, 3:], history[-1, 3:])
+            cost = opt.iterate()
             fresh, total = fresh + 1, total + 1
             with lock:
                 if int(shared.words[_SAMPLE]) == seen:  # still the newest sample: publish
@@ -263,8 +291,7 @@ class ControlLoop:
             args=(shared.shm.name, lock, str(model_path), (cost or CostParams()).to_dict(), self.limit),
             daemon=True,
         )
-        if clock == "lockstep":
-            shared.words[_LIMIT] = iterations_per_sample
+        shared.words[_LIMIT] = iterations_per_sample  # real: at most this many per sample; lockstep: exactly
         proc.start()
         try:
             while True:  # the optimiser has loaded its model

@@ -127,7 +127,9 @@ class CutTask(Task):
             clock: Annotated[
                 Clock, typer.Option(help="real: 1 kHz paced to the wall clock; lockstep: reproducible.")
             ] = Clock.real,
-            iterations_per_sample: Annotated[int, typer.Option(help="Lockstep: AdaGrad steps per 10 ms.")] = 6,
+            iterations_per_sample: Annotated[
+                int, typer.Option(help="AdaGrad steps per 10 ms sample (real: at most; lockstep: exactly).")
+            ] = 6,
             seconds: Annotated[float, typer.Option(help="Longest cut, s.")] = 10.0,
             materials: Annotated[Path | None, typer.Option(help="TOML file of extra materials and knives.")] = None,
             png: Annotated[Path | None, typer.Option(help="Plot the cut (positions, forces).")] = None,
