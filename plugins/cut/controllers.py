@@ -43,6 +43,11 @@ TUNING_GRID = [
 ]
 
 
+def y_hold(y: float, vy: float) -> float:
+    """The spring that holds the knife's Y (normal to the blade) at 0, N."""
+    return -KY_N_M * y - 2 * ZETA * math.sqrt(KY_N_M * MASS_KG) * vy
+
+
 def random_params(rng: np.random.Generator) -> StiffnessParams:
     return StiffnessParams(**{k: float(rng.uniform(*r)) for k, r in RANDOM_RANGES.items()})
 
@@ -64,7 +69,7 @@ class StiffnessController:
         force = np.array(
             [
                 p.kx * (x_target - position[0]) - 2 * ZETA * math.sqrt(p.kx * MASS_KG) * velocity[0],
-                -KY_N_M * position[1] - 2 * ZETA * math.sqrt(KY_N_M * MASS_KG) * velocity[1],
+                y_hold(position[1], velocity[1]),
                 p.kz * (self.z_target - position[2]) - 2 * ZETA * math.sqrt(p.kz * MASS_KG) * velocity[2],
             ]
         )

@@ -30,7 +30,6 @@ width (2 cm: the 4 cm range of the data collection), lambda the margin:
 
 from __future__ import annotations
 
-import math
 import os
 import time
 from dataclasses import asdict, dataclass
@@ -40,16 +39,15 @@ from typing import Any
 import numpy as np
 
 from dlrobo.types import EndEffectorWrench
-from dlrobo_cut.controllers import FIXED, KY_N_M, MASS_KG, ZETA, StiffnessController, StiffnessParams
+from dlrobo_cut.collect import BOARD_REACHED_M, RATE_HZ
+from dlrobo_cut.controllers import FIXED, StiffnessController, StiffnessParams, y_hold
 from dlrobo_cut.data import FUTURE_BLOCKS, PAST_BLOCKS, B
 
-RATE_HZ = 100
 HISTORY = (PAST_BLOCKS + 1) * B  # samples: the anchor block and the 7 known blocks
 HORIZON = FUTURE_BLOCKS * B
-BOARD_REACHED_M = 5e-4
 # shared-memory layout (float64): control words, then history (HISTORY x 6), then plan (HORIZON x 3)
-_SAMPLE, _STOP, _ITERS_ON_SAMPLE, _PLAN_START, _COST, _ITERS_TOTAL, _READY, _LIMIT = range(8)
-_WORDS = 8
+_SAMPLE, _STOP, _ITERS_ON_SAMPLE, _PLAN_START, _ITERS_TOTAL, _READY, _LIMIT = range(7)
+_WORDS = 7
 
 
 @dataclass(frozen=True)
@@ -86,7 +84,6 @@ class ForceOptimiser:
         self.rollout = Rollout(model)
         self.plan: np.ndarray | None = None
         self.g2 = np.zeros((HORIZON, 3))
-        self.last_cost = math.nan
         self._known: tuple | None = None
 
     def shift(self, samples: int, history_force: np.ndarray) -> None:
@@ -154,14 +151,14 @@ class ForceOptimiser:
     def iterate(self) -> float:
         """One AdaGrad step on the plan; returns the cost before the step."""
         c = self.cost
-        self.last_cost, g = self.cost_and_grad(self.plan)
+        cost, g = self.cost_and_grad(self.plan)
         g[:, 1] = 0.0
         self.g2 = c.rho * self.g2 + g**2
         plan = self.plan - c.step_n * g / (np.sqrt(self.g2) + 1e-12)
         plan[:, 0] = np.clip(plan[:, 0], -min(c.fx_max_n, self.limit), min(c.fx_max_n, self.limit))
         plan[:, 2] = np.clip(plan[:, 2], max(c.fz_min_n, -self.limit), min(c.fz_max_n, self.limit))
         self.plan = plan
-        return self.last_cost
+        return cost
 
 
 class Shared:
@@ -220,14 +217,13 @@ def optimise_forever(shm_name: str, lock, model_path: str, cost: dict, force_lim
                 opt.observe(history[:, :3], history[:, 3:])
                 opt.shift(sample - seen if seen >= 0 else HORIZON, history[:, 3:])
                 seen, fresh = sample, 0
-            cost = opt.iterate()
+            opt.iterate()
             fresh, total = fresh + 1, total + 1
             with lock:
                 if int(shared.words[_SAMPLE]) == seen:  # still the newest sample: publish
                     shared.plan[:] = opt.plan
                     shared.words[_PLAN_START] = seen + 1
                     shared.words[_ITERS_ON_SAMPLE] = fresh
-                shared.words[_COST] = cost
                 shared.words[_ITERS_TOTAL] = total
     finally:
         shared.close()
@@ -250,8 +246,7 @@ class CutResult:
     force: np.ndarray | None = None
 
     def summary(self) -> dict:
-        d = {k: v for k, v in asdict(self).items() if k not in ("position", "force")}
-        return d
+        return {k: v for k, v in asdict(self).items() if k not in ("position", "force")}
 
 
 class ControlLoop:
@@ -262,9 +257,6 @@ class ControlLoop:
         self.period = float(backend.limits["control_period_s"])
         self.per_sample = max(1, round(1.0 / (RATE_HZ * self.period)))
         self.limit = float(backend.limits.get("force_limit_n", 30.0))
-
-    def _y_hold(self, y: float, vy: float) -> float:
-        return -KY_N_M * y - 2 * ZETA * math.sqrt(KY_N_M * MASS_KG) * vy
 
     def stiffness(self, params: StiffnessParams, material: str, name: str) -> CutResult:
         """A cut by a stiffness controller alone (the baselines of sec. 3.9)."""
@@ -316,7 +308,7 @@ class ControlLoop:
                         plan[:] = shared.plan
                         plan_start[0] = int(shared.words[_PLAN_START])
                 i = min(max(sample + 1 - plan_start[0], 0), HORIZON - 1)
-                return np.array([plan[i, 0], self._y_hold(s.pose.position[1], s.velocity[1]), plan[i, 2]])
+                return np.array([plan[i, 0], y_hold(s.pose.position[1], s.velocity[1]), plan[i, 2]])
 
             def publish(sample: int, history: np.ndarray) -> None:
                 with lock:
