@@ -93,6 +93,10 @@ def test_fast_path_scores_equal_the_per_rectangle_reference():
     reference = score_reference(net, scaler, frame, rows[pick])
     assert fast.shape == (len(rows),) and fast.std() > 1e-3
     assert np.abs(fast[pick] - reference).max() < 1e-4
+    from dlrobo_grasp.fast import DIRECT_MAX
+
+    few = score_fast(net, scaler, frame, rows[pick[:DIRECT_MAX]])  # a few candidates: the one-product path
+    assert len(rows) > DIRECT_MAX and np.abs(few - reference[:DIRECT_MAX]).max() < 1e-4
     from dlrobo_grasp.fast import patches
     from dlrobo_grasp.features import features_at
 

@@ -76,6 +76,7 @@ def _kernels(net: GraspNetwork, scaler) -> dict[str, torch.Tensor]:
 
 
 CHUNK_WINDOWS = 1024  # windows gathered and multiplied at a time (bounds the working memory)
+DIRECT_MAX = 256  # at most this many candidates are scored by `_masked_sums`, in one product
 
 
 @dataclass
@@ -143,19 +144,21 @@ def _lattice_maps(a0, b0, width, height, cos_a, sin_a, step):
     return map_x, map_y
 
 
-@numba.njit(cache=True)
+@numba.njit(parallel=True, cache=True)
 def _lattice_planes(yuv, depth, width, height, scale, d0):
     """The planes of TERMS at the inner points of bordered lattice blocks ((width + 2) x (height + 2) each,
     sampled as yuv (n, 3) and depth (n,)), in float32: features.surface_normals (scale: mm per lattice
-    pixel per mm of depth) and the masks of features_at."""
-    n = int((width * height).sum())
+    pixel per mm of depth) and the masks of features_at. Blocks are filled in parallel."""
+    inner, bordered = width * height, (width + 2) * (height + 2)
+    n = int(inner.sum())
+    start, base_of = np.cumsum(inner) - inner, np.cumsum(bordered) - bordered
     d, valid, d2 = np.zeros(n, np.float32), np.zeros(n, np.float32), np.zeros(n, np.float32)
     colour, normal = np.zeros((n, 4), np.float32), np.zeros((n, 4), np.float32)
-    i, base = 0, 0
-    for g in range(len(width)):
-        stride = width[g] + 2
+    for g in numba.prange(len(width)):
+        stride, base = width[g] + 2, base_of[g]
         for row in range(height[g]):
             for col in range(width[g]):
+                i = start[g] + row * width[g] + col
                 q = base + (row + 1) * stride + col + 1
                 z = depth[q]
                 if np.isfinite(yuv[q, 0]) and np.isfinite(yuv[q, 1]) and np.isfinite(yuv[q, 2]):
@@ -171,8 +174,6 @@ def _lattice_planes(yuv, depth, width, height, scale, d0):
                         n0, n1, n2 = nx / norm, ny / norm, ONE_F32 / norm
                         if np.isfinite(n0) and np.isfinite(n1) and np.isfinite(n2):
                             normal[i, 0], normal[i, 1], normal[i, 2], normal[i, 3] = n0, n1, n2, ONE_F32
-                i += 1
-        base += stride * (height[g] + 2)
     return d, valid, colour, normal, d2
 
 
@@ -187,7 +188,11 @@ def windows(frame: Frame, rows: np.ndarray) -> Windows:
     if np.any(box[:, 1] != PATCH):
         raise ValueError("the fast path needs opening >= jaw")
     steps = np.maximum(rows[:, 3], rows[:, 4]) / PATCH  # lattice_step, vectorised
-    keys, group_of = np.unique(np.stack([steps, rows[:, 2]], 1), axis=0, return_inverse=True)
+    # the (step, angle) lattices in lexicographic order, through integer codes (np.unique over rows is slow)
+    step_values, step_of = np.unique(steps, return_inverse=True)
+    angle_values, angle_of = np.unique(rows[:, 2], return_inverse=True)
+    codes, group_of = np.unique(step_of.ravel() * len(angle_values) + angle_of.ravel(), return_inverse=True)
+    keys = np.stack([step_values[codes // len(angle_values)], angle_values[codes % len(angle_values)]], 1)
     group_of = group_of.ravel()
     n_groups = len(keys)
     cos_a = np.array([np.cos(angle) for angle in keys[:, 1]])  # as lattice_centre and sample_lattice do it
@@ -244,11 +249,21 @@ def _band_sums(lhs: torch.Tensor, rhs: torch.Tensor, window_of, y0, h) -> torch.
     return running[np.searchsorted(edges, y0 + h), window] - running[np.searchsorted(edges, y0), window]
 
 
+def _masked_sums(lhs: torch.Tensor, rhs: torch.Tensor, window_of, y0, h) -> torch.Tensor:
+    """What `_band_sums` computes, as one product of every candidate's window with its band rows kept and the
+    others zeroed: cheaper for a few candidates (the re-ranked top ones), whose row segments would be many
+    small products."""
+    rows = np.arange(PATCH)
+    band = torch.from_numpy(((rows >= y0[:, None]) & (rows < (y0 + h)[:, None])).astype(np.float32))
+    picked = lhs[torch.from_numpy(np.asarray(window_of))] * band[:, :, None]
+    return picked.reshape(len(band), -1) @ rhs.reshape(-1, rhs.shape[2])
+
+
 def _chunk_pre(
-    picked: dict[str, torch.Tensor], kernels: dict, k: int, mask_scaling: bool, window_of, y0, h
+    picked: dict[str, torch.Tensor], kernels: dict, k: int, mask_scaling: bool, window_of, y0, h, sums_of=_band_sums
 ) -> torch.Tensor:
     """(len(window_of), k) first-layer pre-activations (without the bias) of candidates of gathered windows."""
-    sums = {name: _band_sums(lhs, kernels[name], window_of, y0, h) for name, lhs in picked.items()}
+    sums = {name: sums_of(lhs, kernels[name], window_of, y0, h) for name, lhs in picked.items()}
     sum_d2 = sums["depth_sq"][:, 0].double().numpy()
     n_d = sums["depth_mask"][:, 2 * k].double().numpy()
     sum_d = sums["depth"][:, k].double().numpy()
@@ -276,6 +291,10 @@ def first_layer(
     without `mask_scaling` psi is 1 (the ablation of Table 2.3). `cached`: the rows' Windows, if known."""
     kernels, k = _kernels(net, scaler), net.w1.shape[1]
     win = cached if cached is not None else windows(frame, rows)
+    if len(win.window_of) <= DIRECT_MAX:
+        everything = slice(0, len(win.origin))
+        pre = _chunk_pre(win.gather(everything), kernels, k, mask_scaling, win.window_of, win.y0, win.h, _masked_sums)
+        return pre + net.b1.detach()
     out = torch.zeros(len(win.window_of), k)
     for span, members in win.chunks():
         local = win.window_of[members] - span.start
