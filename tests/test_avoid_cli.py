@@ -122,3 +122,37 @@ def test_eval_refuses_a_directory_that_is_not_a_dataset(app, tmp_path):
     (tmp_path / "manifest.json").write_text("{not json")
     result = runner.invoke(app, ["avoid", "eval", "--data", str(tmp_path)])
     assert result.exit_code == 2 and "malformed" in result.stderr
+
+
+def test_bp_family_example_compares_bp_settings_with_the_local_curve(avoid_tiny, tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import numpy as np
+
+    script = Path(__file__).resolve().parents[1] / "examples" / "avoid_bp_family.py"
+    out = tmp_path / "family.json"
+    done = subprocess.run([sys.executable, str(script), str(avoid_tiny), "--json", str(out)],
+                          capture_output=True, text=True, timeout=600)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    doc = json.loads(out.read_text())
+    assert doc["rows"][0]["name"].startswith("none") and len(doc["rows"]) > 10
+    for split in ("validation", "test"):  # the local curve passes through its own operating point
+        assert doc["rows"][0][split]["lift"] >= 0.0
+    assert "| BP setting |" in done.stdout
+    bad = subprocess.run([sys.executable, str(script), str(tmp_path / "none")], capture_output=True, text=True)
+    assert bad.returncode == 2 and "error:" in bad.stderr
+
+    sys.path.insert(0, str(script.parent))
+    try:
+        from avoid_bp_family import bp
+    finally:
+        sys.path.pop(0)
+    logits = np.array([[-10.0, 10.0, -10.0]])  # psi rates 0, 1, 0 at eps = 0.1 (sigma(10) rounds to 1)
+    lone = bp(logits, (0.1, 0.95, 0.0, 0.0, 0.0, 0.0))
+    np.testing.assert_allclose(lone, [[0.0, 0.95, 0.0]], atol=1e-4)  # no neighbours: w_ii psi
+    spread = bp(logits, (0.1, 0.95, 0.0, 0.2, 0.0, 0.1))  # left-right weight 0.2, decay 0.1
+    # fixed point: centre c = 0.95 + 0.2 * 2 s - 0.1 and side s = 0.2 c - 0.1, so c = 0.81 / 0.92
+    np.testing.assert_allclose(spread, [[0.2 * 0.81 / 0.92 - 0.1, 0.81 / 0.92, 0.2 * 0.81 / 0.92 - 0.1]], atol=1e-4)
+    assert np.all(bp(logits, (0.1, 0.95, 0.2, 0.0, 0.0, 0.1)) == bp(logits, (0.1, 0.95, 0.0, 0.0, 0.0, 0.1)))
