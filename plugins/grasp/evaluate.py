@@ -207,7 +207,8 @@ def run(data: Path, iterations: int = 100, folds: int = 5, seed: int = 0, log: C
     detection: dict[str, dict[str, list[float]]] = {}
     examples: list = []
     features = None
-    key = {"data": fingerprint(index), "iterations": iterations, "folds": folds, "seed": seed, "max_images": max_images}
+    key = {"data": fingerprint(index), "iterations": iterations, "folds": folds, "seed": seed, "max_images": max_images,
+           "finetune_decay": NetworkConfig().finetune_decay}  # fmt: skip
     by_number = {image.number: image for image in index.images}
     for split, fold_of in splits.items():
         for fold in range(folds):
