@@ -77,3 +77,30 @@ def test_group_l0_uses_fewer_modalities_per_unit_than_l1():
 def test_unknown_regulariser_is_refused():
     with pytest.raises(ValueError, match="regulariser"):
         NetworkConfig(regulariser="dropout")
+
+
+def test_eval_fit_picks_the_weight_decay_on_validation(monkeypatch):
+    import numpy as np
+
+    from dlrobo_grasp import evaluate
+    from dlrobo_grasp.training import Cases
+
+    rng = np.random.default_rng(0)
+
+    def cases(m):
+        values = rng.normal(size=(m, 7, 24, 24)).astype(np.float32)
+        labels = (values[:, 0, 8:16, 8:16].mean((1, 2)) > 0).astype(np.int64)  # depth in the centre decides
+        values[:, 0, 8:16, 8:16] += np.where(labels, 1.0, -1.0)[:, None, None]
+        masks = np.ones(values.shape, bool)
+        return Cases(values, masks, np.ones(values.shape, np.float32), labels, np.arange(m))
+
+    train, val = cases(200), cases(100)
+    variant = evaluate.Variant()
+    monkeypatch.setattr(evaluate, "FINETUNE_DECAYS", (10.0,))  # so strong it flattens the network
+    flat = evaluate.fit_network(train, val, (8, 8), variant, 20, 0)
+    flat_acc = ((flat.score(val.values, val.masks, val.psi) > 0) == val.labels).mean()
+    assert flat.net.config.finetune_decay == 10.0
+    monkeypatch.setattr(evaluate, "FINETUNE_DECAYS", (10.0, 1e-6))
+    picked = evaluate.fit_network(train, val, (8, 8), variant, 20, 0)
+    picked_acc = ((picked.score(val.values, val.masks, val.psi) > 0) == val.labels).mean()
+    assert picked.net.config.finetune_decay == 1e-6 and picked_acc > flat_acc + 0.2

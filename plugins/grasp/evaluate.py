@@ -1,7 +1,8 @@
 """`dlrobo grasp eval`: Tables 2.1-2.3 by 5-fold cross-validation on a Cornell-format directory.
 
 For every fold the other four folds train; a tenth of their images is held out as the validation set
-that picks the hyper-parameters (the number of fine-tuning iterations of each network, the SVM's C).
+that picks the hyper-parameters (the fine-tuning weight decay and number of iterations of each network,
+the SVM's C).
 Recognition (Tables 2.1, 2.2) is the large network's accuracy on the test fold's labelled rectangles;
 detection (Table 2.3) takes the top-ranked candidate of the full search on each test image and scores it
 with the point metric (centre within POINT_PX of a positive rectangle's centre) and the rectangle metric
@@ -42,6 +43,7 @@ POINT_PX = 20.0
 TOP = 100
 CHUNK = 4000
 FINETUNE_SEGMENTS = (0.5, 0.5, 1.0)  # x iterations: validation picks the best after 1/2, 1 or 2 x iterations
+FINETUNE_DECAYS = (1e-6, 1e-3)  # per-case weight decays tried from the same pre-trained network (validation picks)
 THESIS_RECOGNITION = {
     "Chance": 0.50,
     "Jiang et al. (hand-designed features + SVM)": 0.847,
@@ -170,14 +172,18 @@ def fit_network(train: Cases, val: Cases, hidden, variant: Variant, iterations: 
     psi = torch.from_numpy(train.psi.reshape(len(train.psi), -1)) if variant.mask_scaling else torch.ones_like(x)
     y = torch.from_numpy(train.labels).float()
     pretrain(net, x, psi)
-    best = None
-    for segment in FINETUNE_SEGMENTS:
-        net.config = replace(net.config, finetune_iterations=max(1, int(segment * iterations)))
-        finetune(net, x, psi, y)
-        acc = float(((scorer.score(val.values, val.masks, val.psi) > 0) == val.labels).mean())
-        if best is None or acc > best[0]:
-            best = (acc, copy.deepcopy(net.state_dict()))
+    pretrained, best = copy.deepcopy(net.state_dict()), None
+    for decay in FINETUNE_DECAYS:  # a weak decay can overfit, a strong one can flatten a weak modality
+        net.load_state_dict(pretrained)
+        for segment in FINETUNE_SEGMENTS:
+            iters = max(1, int(segment * iterations))
+            net.config = replace(net.config, finetune_iterations=iters, finetune_decay=decay)
+            finetune(net, x, psi, y)
+            acc = float(((scorer.score(val.values, val.masks, val.psi) > 0) == val.labels).mean())
+            if best is None or acc > best[0]:
+                best = (acc, copy.deepcopy(net.state_dict()), net.config)
     net.load_state_dict(best[1])
+    net.config = best[2]
     return scorer
 
 
@@ -208,7 +214,7 @@ def run(data: Path, iterations: int = 100, folds: int = 5, seed: int = 0, log: C
     examples: list = []
     features = None
     key = {"data": fingerprint(index), "iterations": iterations, "folds": folds, "seed": seed, "max_images": max_images,
-           "finetune_decay": NetworkConfig().finetune_decay}  # fmt: skip
+           "finetune_decays": list(FINETUNE_DECAYS)}  # fmt: skip
     by_number = {image.number: image for image in index.images}
     for split, fold_of in splits.items():
         for fold in range(folds):
