@@ -10,7 +10,7 @@ MODES = torch.tensor([0] * 6 + [1] * 6 + [2] * 6)
 
 
 def toy(m=240):
-    x = torch.randn(m, 18)
+    x = torch.randn(m, 18, generator=torch.Generator().manual_seed(0))  # the same data whatever ran before
     y = ((x[:, 0] + x[:, 7] - x[:, 13]) > 0).float()  # the label needs all three modalities
     return x * 0.5, torch.ones(m, 18), y
 
