@@ -101,6 +101,39 @@ def test_the_refit_on_the_support_undoes_the_shrinkage():
     assert ((prob(w, b) > 0.5) & (y == 1)).sum() > ((prob(w_l1, b_l1) > 0.5) & (y == 1)).sum()
 
 
+@pytest.mark.parametrize("k", [8, 5, 3])
+def test_weight_sharing_meets_the_distinct_value_limit_with_every_feature(k):
+    """When many features carry the signal, k shared values over all of them beat k features (the chip's
+    limit is on distinct values), and the model runs on a chip of cardinality k."""
+    from dlrobo_avoid.model import fit_band_shared
+
+    rng = np.random.default_rng(4)
+    x = rng.random((4000, N_FEATURES)).astype(np.float32)
+    true = np.zeros(N_FEATURES)
+    true[:40] = 1.0
+    true[40:60] = -0.5
+    y = (x @ true + rng.normal(0, 0.5, 4000) > true.sum() / 2).astype(int)
+    w, b = fit_band_shared(x, y, k)
+    assert np.unique(w[w != 0]).size <= k < np.count_nonzero(w)
+    assert np.all(w[40:60] <= 0) and np.all(w[:40] > 0), "the shared levels keep each feature's sign"
+    w_l1, b_l1, _ = fit_band(x, y, k)
+    accuracy = ((x @ w + b > 0) == y).mean()
+    assert accuracy > 0.9 and accuracy > ((x @ w_l1 + b_l1 > 0) == y).mean() + 0.05
+
+    model = ObstacleModel("trees", k, np.tile(w, (3, 1)).astype(np.float32), np.full(3, b, np.float32), np.zeros(3))
+    with NeurochipBackend(cardinality=k) as chip:
+        _, run, bp = spiking_bp(chip, [model], x[:48].reshape(6, 8, N_FEATURES), BPSettings())
+    assert bp.network.distinct_weights_per_neuron().max() <= k and run.neuron_spikes > 0
+
+
+def test_weight_sharing_of_a_constant_band_is_its_prior():
+    from dlrobo_avoid.model import fit_band_shared
+
+    x = np.random.default_rng(5).random((100, N_FEATURES))
+    w, b = fit_band_shared(x, np.zeros(100, int), 3)
+    assert not w.any() and b < -3
+
+
 def test_spatially_varying_model_has_three_bands():
     rng = np.random.default_rng(1)
     feats = [rng.random((6, 8, N_FEATURES)).astype(np.float32) for _ in range(4)]

@@ -62,7 +62,7 @@ def test_train_eval_and_bench_end_to_end_on_tiny_data(app, avoid_tiny, tmp_path)
     result = runner.invoke(app, ["avoid", "train", str(avoid_tiny), str(bundle)])
     assert result.exit_code == 0, result.output
     card = json.loads(bundle.with_suffix(".json").read_text())
-    assert len(card["models"]) == 32 and card["dataset"]["preset"] == "tiny"
+    assert len(card["models"]) == 32 and len(card["shared_models"]) == 24 and card["dataset"]["preset"] == "tiny"
 
     out, doc_path = tmp_path / "results", tmp_path / "eval.json"
     args = [
@@ -88,6 +88,20 @@ def test_train_eval_and_bench_end_to_end_on_tiny_data(app, avoid_tiny, tmp_path)
     assert {(r["model"], r["spatially_varying"], r["cardinality"]) for r in doc["rows"][1:]} == {
         (m, sv, k) for m in ("local", "mrf") for sv in (False, True) for k in (110, 8, 5, 3)
     }
+    shared = doc["shared_weights"]  # the weight-sharing rows, beside the thesis's, not among them
+    assert {(r["model"], r["spatially_varying"], r["cardinality"]) for r in shared["rows"]} == {
+        (m, sv, k) for m in ("local", "mrf") for sv in (False, True) for k in (8, 5, 3)
+    }
+    for weights, rows in (("support", doc["rows"][1:]), ("shared", shared["rows"])):
+        for s in shared["cardinality_spread"][weights]:
+            series = [r for r in rows if (r["model"], r["spatially_varying"]) == (s["model"], s["spatially_varying"])]
+            if weights == "support":
+                assert s["cardinalities"] == [110, 8, 5, 3]
+                assert s["precision_spread"] == pytest.approx(
+                    max(r["precision"] for r in series) - min(r["precision"] for r in series)
+                )
+            else:
+                assert s["cardinalities"] == [110, 8, 5, 3] and len(series) == 3
     for setting in ("tuned", "untuned"):  # the spike tuning's accuracy is measured, not assumed
         assert all(0.0 <= doc["energy"][setting][k] <= 1.0 for k in ("precision", "recall"))
     md = (out / "avoid-classification.md").read_text()

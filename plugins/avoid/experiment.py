@@ -2,8 +2,10 @@
 
 Protocol. Images carry the dataset's 80/20 train/test split. Every fourth training image of each class
 is held out for validation; the feature scaler and the 32 models (4 classes x {one band, three bands}
-x cardinalities 110, 8, 5, 3) are fit on the rest. BP's smoothing eps is chosen on the validation images
-(mean F2 over classes, which weighs recall over precision as the thesis asks of obstacle avoidance; float
+x cardinalities 110, 8, 5, 3) are fit on the rest, and 24 more that meet cardinalities 8, 5, 3 by weight
+sharing (dlrobo_avoid.model.fit_band_shared; reported beside the thesis's rows, not among them). BP's
+smoothing eps is chosen on the validation images (mean F2 over classes, which weighs recall over
+precision as the thesis asks of obstacle avoidance; float
 BP as the chip computes it; spatially varying cardinality-110 models). The label threshold is then
 calibrated on the chip's own read-out (the validation F2 of spiking BP): reset-to-zero neurons fed by
 psi spikes of almost a threshold each lose part of every surplus, so mid-range mu rates on the chip run
@@ -34,6 +36,7 @@ from dlrobo_avoid.features import N_FEATURES, feature_names, region_features, re
 from dlrobo_avoid.model import FeatureScaler, ObstacleModel, fit_model
 
 CARDINALITIES = (110, 8, 5, 3)
+SHARED_CARDINALITIES = (8, 5, 3)  # 110 is every feature: nothing to share
 BAND_CHOICES = (1, 3)
 EPSILONS = (0.05, 0.1, 0.2)
 THRESHOLDS = tuple(np.round(np.arange(0.1, 0.951, 0.05), 2))
@@ -96,6 +99,7 @@ class Bundle:
     untuned: BPSettings
     tuned: BPSettings
     card: dict = field(default_factory=dict)
+    shared: dict[tuple[str, int, int], ObstacleModel] = field(default_factory=dict)  # weight-sharing models
 
     def model(self, cls: str, bands: int, cardinality: int) -> ObstacleModel:
         return self.models[(cls, bands, cardinality)]
@@ -104,10 +108,11 @@ class Bundle:
         from safetensors.numpy import save  # noqa: PLC0415
 
         tensors = {"scaler.low": self.scaler.low, "scaler.high": self.scaler.high}
-        for (cls, bands, k), m in self.models.items():
-            tensors[f"{cls}.b{bands}.k{k}.weights"] = m.weights.astype(np.float32)
-            tensors[f"{cls}.b{bands}.k{k}.bias"] = m.bias.astype(np.float32)
-            tensors[f"{cls}.b{bands}.k{k}.beta"] = m.beta.astype(np.float32)
+        for tag, group in (("", self.models), (".shared", self.shared)):
+            for (cls, bands, k), m in group.items():
+                tensors[f"{cls}.b{bands}.k{k}{tag}.weights"] = m.weights.astype(np.float32)
+                tensors[f"{cls}.b{bands}.k{k}{tag}.bias"] = m.bias.astype(np.float32)
+                tensors[f"{cls}.b{bands}.k{k}{tag}.beta"] = m.beta.astype(np.float32)
         path = Path(path)
         atomic_write_bytes(path.with_suffix(".safetensors"), save(tensors))
         full = {
@@ -116,6 +121,7 @@ class Bundle:
             "version": 1,
             "features": feature_names(),
             "models": [list(k) for k in self.models],
+            "shared_models": [list(k) for k in self.shared],
             "bp_untuned": asdict(self.untuned),
             "bp_tuned": asdict(self.tuned),
         }
@@ -133,20 +139,17 @@ class Bundle:
         try:
             card = json.loads(card_path.read_text())
             tensors = load_tensors(tensor_path.read_bytes())
-            models = {}
-            for cls_name, bands, k in card["models"]:
-                key = f"{cls_name}.b{bands}.k{k}"
-                models[(cls_name, int(bands), int(k))] = ObstacleModel(
-                    cls_name,
-                    int(k),
-                    tensors[f"{key}.weights"],
-                    tensors[f"{key}.bias"],
-                    tensors[f"{key}.beta"],
-                )
+            models, shared = {}, {}
+            for tag, group, keys in (("", models, card["models"]), (".shared", shared, card.get("shared_models", []))):
+                for cls_name, bands, k in keys:
+                    key = f"{cls_name}.b{bands}.k{k}{tag}"
+                    group[(cls_name, int(bands), int(k))] = ObstacleModel(
+                        cls_name, int(k), tensors[f"{key}.weights"], tensors[f"{key}.bias"], tensors[f"{key}.beta"]
+                    )
             scaler = FeatureScaler(tensors["scaler.low"], tensors["scaler.high"])
             if scaler.low.shape != (N_FEATURES,):
                 raise ValueError("feature count differs from this dlrobo's")
-            return cls(scaler, models, BPSettings(**card["bp_untuned"]), BPSettings(**card["bp_tuned"]), card)
+            return cls(scaler, models, BPSettings(**card["bp_untuned"]), BPSettings(**card["bp_tuned"]), card, shared)
         except Exception as exc:  # corrupt safetensors, missing keys, wrong shapes
             raise BadInputError(f"model bundle {tensor_path} is corrupt or incompatible: {exc}") from None
 
@@ -172,18 +175,20 @@ def train_bundle(frames: Frames, backend, progress: Progress | None = None) -> B
     fit_all = [i for c in CLASSES for i in fit[c]]
     scaler = FeatureScaler.fit(frames.features[fit_all])
     scaled = scaler(frames.features)
-    models = {}
-    jobs = list(product(CLASSES, BAND_CHOICES, CARDINALITIES))
-    for n, (c, bands, k) in enumerate(jobs):
+    models, shared = {}, {}
+    jobs = [(False, *j) for j in product(CLASSES, BAND_CHOICES, CARDINALITIES)]
+    jobs += [(True, *j) for j in product(CLASSES, BAND_CHOICES, SHARED_CARDINALITIES)]
+    for n, (sharing, c, bands, k) in enumerate(jobs):
         if not fit[c]:
             raise BadInputError(f"no training images of class {c!r}; generate a larger dataset")
-        models[(c, bands, k)] = fit_model(c, [scaled[i] for i in fit[c]], [frames.labels[i] for i in fit[c]], k, bands)
+        x, y = [scaled[i] for i in fit[c]], [frames.labels[i] for i in fit[c]]
+        (shared if sharing else models)[(c, bands, k)] = fit_model(c, x, y, k, bands, shared=sharing)
         if progress:
             progress("train", (n + 1) / len(jobs))
     untuned, tuned = _tune_for_spikes(
         frames, scaled, models, val, _choose_accuracy_settings(frames, scaled, models, val), backend, progress
     )
-    return Bundle(scaler, models, untuned, tuned)
+    return Bundle(scaler, models, untuned, tuned, shared=shared)
 
 
 def _choose_accuracy_settings(frames, scaled, models, val) -> BPSettings:
@@ -258,6 +263,7 @@ class Evaluation:
     calibrated_local: dict = field(default_factory=dict)  # local classifier at a validation-chosen threshold
     bootstrap: dict = field(default_factory=dict)  # 95% intervals of local vs MRF over resampled test images
     region_pr: dict = field(default_factory=dict)  # test precision-recall curves of both, thresholds swept
+    shared_rows: list[dict] = field(default_factory=list)  # the rows again, cardinality met by weight sharing
 
 
 def _row(model, sv, k, per_class) -> dict:
@@ -293,19 +299,16 @@ def evaluate(frames: Frames, bundle: Bundle, chip_for: Callable[[int], object], 
     keep: dict = {}
     scores: dict = {}
     jobs = [(m, sv, k) for m in ("local", "mrf") for sv in (False, True) for k in CARDINALITIES]
+    shared_jobs = list(product(("local", "mrf"), (False, True), SHARED_CARDINALITIES if bundle.shared else ()))
     for n, (model_kind, sv, k) in enumerate(jobs):
         per_class = {}
         for c in CLASSES:
             model = bundle.model(c, 3 if sv else 1, k)
             preds = []
             for i in test[c]:
-                logits = model.logits(scaled[i])
-                if model_kind == "local":
-                    pred = local_labels(logits)
-                    score = expit(logits)
-                else:
-                    rates, _, _ = spiking_bp(chip_for(k), [model], scaled[i], settings)
-                    pred, score = rates[0] > settings.threshold, rates[0]
+                pred, score = _predict(model_kind, model, scaled[i], chip_for(k), settings)
+                if model_kind == "mrf":
+                    logits = model.logits(scaled[i])
                     ref = chip_reference_bp(logits, settings) > settings.threshold
                     exact = float_bp(psi_rates_ramp(logits, settings.epsilon), settings) > settings.threshold
                     agree += int(np.sum(pred == ref))
@@ -318,7 +321,18 @@ def evaluate(frames: Frames, bundle: Bundle, chip_for: Callable[[int], object], 
             per_class[c] = precision_recall(np.concatenate([p.ravel() for p in preds]), gt[c])
         rows.append(_row(model_kind, sv, k, per_class))
         if progress:
-            progress("evaluate", (n + 1) / len(jobs))
+            progress("evaluate", (n + 1) / (len(jobs) + len(shared_jobs)))
+    shared_rows = []
+    for n, (model_kind, sv, k) in enumerate(shared_jobs, start=len(jobs)):
+        per_class = {}
+        for c in CLASSES:
+            model = bundle.shared[(c, 3 if sv else 1, k)]
+            preds = [_predict(model_kind, model, scaled[i], chip_for(k), settings)[0].ravel() for i in test[c]]
+            per_class[c] = precision_recall(np.concatenate(preds), gt[c])
+        row = _row(model_kind, sv, k, per_class)
+        shared_rows.append(row | {"name": f"{row['name']}, shared weights", "weights": "shared"})
+        if progress:
+            progress("evaluate", (n + 1) / (len(jobs) + len(shared_jobs)))
     occupancy = {
         c: {
             kind: occupancy_curve([keep[(kind, c, i)] for i in test[c]], [frames.pixels[i] for i in test[c]])
@@ -346,7 +360,30 @@ def evaluate(frames: Frames, bundle: Bundle, chip_for: Callable[[int], object], 
         _calibrated_local(frames, scaled, bundle, val, test),
         bootstrap_gain(counts_of["local"], counts_of["mrf"]),
         matched_operating_points(curves, rows),
+        shared_rows,
     )
+
+
+def _predict(model_kind: str, model: ObstacleModel, scaled: np.ndarray, chip, settings: BPSettings):
+    """(labels, scores) of one frame's regions: the local classifier, or spiking BP on `chip`."""
+    if model_kind == "local":
+        logits = model.logits(scaled)
+        return local_labels(logits), expit(logits)
+    rates, _, _ = spiking_bp(chip, [model], scaled, settings)
+    return rates[0] > settings.threshold, rates[0]
+
+
+def cardinality_spread(rows: list[dict]) -> list[dict]:
+    """Per (model, spatially varying): the largest minus the smallest average precision and recall over the
+    rows' cardinalities (the thesis's claim that with BP the results are comparable for all of them)."""
+    out = []
+    for kind, sv in product(("local", "mrf"), (False, True)):
+        group = [r for r in rows if r["model"] == kind and r["spatially_varying"] == sv]
+        if group:
+            p, r = [g["precision"] for g in group], [g["recall"] for g in group]
+            out.append({"model": kind, "spatially_varying": sv, "cardinalities": [g["cardinality"] for g in group],
+                        "precision_spread": max(p) - min(p), "recall_spread": max(r) - min(r)})  # fmt: skip
+    return out
 
 
 def _counts(pred: np.ndarray, gt: np.ndarray) -> tuple[int, int, int]:

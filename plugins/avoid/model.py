@@ -7,6 +7,12 @@ allows (110, 8, 5, 3 in Table 4.1). The L1 penalty then only chooses the feature
 support are refit with a weak L2 penalty (the "relaxed lasso"), because a penalty strong enough to keep
 three weights also shrinks them towards zero and biases the logit towards the majority label, which
 costs recall on thin obstacles; the zeros stay zeros, so the cardinality holds.
+
+The chip's limit itself (sec. 4.3) is on distinct values: a neuron's weights take at most k unique non-zero
+values. `fit_band_shared` meets it without dropping features (not the thesis's method; `avoid eval` reports
+it beside the thesis's rows): the unconstrained model's weights are clustered in one dimension into k levels
+plus a level pinned at zero (no synapse), and the k level values are refit by logistic regression on the
+per-level sums of the features, theta^T x = sum_g v_g sum_{f in g} x_f.
 """
 
 from __future__ import annotations
@@ -73,7 +79,7 @@ class ObstacleModel:
 def _fit_l1(x: np.ndarray, y: np.ndarray, beta: float):
     from sklearn.linear_model import LogisticRegression  # noqa: PLC0415
 
-    clf = LogisticRegression(l1_ratio=1.0, solver="liblinear", C=1.0 / beta, max_iter=400, tol=1e-4)
+    clf = LogisticRegression(l1_ratio=1.0, solver="liblinear", C=1.0 / beta, max_iter=400, tol=1e-4, random_state=0)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # convergence and deprecation chatter of liblinear
         clf.fit(x, y)
@@ -100,6 +106,34 @@ def fit_band(x: np.ndarray, y: np.ndarray, cardinality: int, steps: int = 9) -> 
     if np.isfinite(beta):
         w, b = _refit(x, y, w, b)
     return w, b, beta
+
+
+def fit_band_shared(x: np.ndarray, y: np.ndarray, cardinality: int, sweeps: int = 100) -> tuple[np.ndarray, float]:
+    """Weights taking at most `cardinality` distinct non-zero values, and the bias (module docstring)."""
+    from sklearn.linear_model import LogisticRegression  # noqa: PLC0415
+
+    if y.min() == y.max():
+        return _l1_sweep(x, y, cardinality, 0)[:2]
+    full = LogisticRegression(C=REFIT_C, max_iter=2000).fit(x, y)
+    w = full.coef_.ravel()
+    if np.unique(w[w != 0]).size <= cardinality:
+        return w, float(full.intercept_[0])
+    levels = np.concatenate([[0.0], np.quantile(w, np.linspace(0.0, 1.0, cardinality + 2)[1:-1])])
+    for _ in range(sweeps):  # Lloyd's iterations with level 0 held at zero
+        group = np.abs(w[:, None] - levels[None]).argmin(axis=1)
+        new = np.array(
+            [0.0] + [w[group == g].mean() if np.any(group == g) else levels[g] for g in range(1, len(levels))]
+        )
+        if np.allclose(new, levels):
+            break
+        levels = new
+    used = [g for g in range(1, len(levels)) if np.any(group == g)]
+    sums = np.stack([x[:, group == g].sum(axis=1) for g in used], axis=1)
+    clf = LogisticRegression(C=REFIT_C, max_iter=2000).fit(sums, y)
+    out = np.zeros_like(w)
+    for g, value in zip(used, clf.coef_.ravel(), strict=True):
+        out[group == g] = value
+    return out, float(clf.intercept_[0])
 
 
 def _l1_sweep(x: np.ndarray, y: np.ndarray, cardinality: int, steps: int) -> tuple[np.ndarray, float, float]:
@@ -131,8 +165,10 @@ def fit_model(
     cardinality: int,
     bands: int,
     seed: int = 0,
+    shared: bool = False,
 ) -> ObstacleModel:
-    """Train one class's model from (rows, cols, F) scaled features and (rows, cols) labels."""
+    """Train one class's model from (rows, cols, F) scaled features and (rows, cols) labels; `shared`:
+    the cardinality is met by weight sharing instead of the L1 support (its beta is then 0)."""
     rng = np.random.default_rng(seed)
     weights = np.zeros((bands, N_FEATURES), np.float32)
     bias, beta = np.zeros(bands, np.float32), np.zeros(bands, np.float32)
@@ -144,7 +180,7 @@ def fit_model(
         if x.shape[0] > MAX_TRAINING_REGIONS:
             pick = _stratified(y, MAX_TRAINING_REGIONS, rng)
             x, y = x[pick], y[pick]
-        w, c, s = fit_band(x, y, cardinality)
+        w, c, s = (*fit_band_shared(x, y, cardinality), 0.0) if shared else fit_band(x, y, cardinality)
         weights[b], bias[b], beta[b] = w, c, s
     return ObstacleModel(obstacle_class, cardinality, weights, bias, beta)
 

@@ -60,6 +60,7 @@ def markdown(ev, meta: dict) -> str:
         f"on {ev.agreement['eq_4_12']:.1%}.",
         "",
         *_comparison_lines(ev),
+        *_shared_lines(ev),
         f"Test images per class: {ev.counts['test_images']}; unreadable images skipped: {ev.counts['skipped_images']}.",
         "",
         "Pictures: `avoid-classification.png` (Fig. 4.6-like occupancy precision-recall, local vs MRF),",
@@ -111,6 +112,49 @@ def _comparison_lines(ev) -> list[str]:
     ]
 
 
+def _series(ev) -> dict[str, list[dict]]:
+    """The thesis's rows (L1 support) and the weight-sharing rows, these with the cardinality-110 rows
+    (every feature: nothing to share)."""
+    from dlrobo_avoid.experiment import CARDINALITIES  # noqa: PLC0415
+
+    full = [r for r in ev.rows if r["model"] != "chance"]
+    return {"support": full, "shared": [r for r in full if r["cardinality"] == max(CARDINALITIES)] + ev.shared_rows}
+
+
+def spreads(ev) -> dict:
+    from dlrobo_avoid.experiment import cardinality_spread  # noqa: PLC0415
+
+    return {weights: cardinality_spread(rows) for weights, rows in _series(ev).items()}
+
+
+def _shared_lines(ev) -> list[str]:
+    if not ev.shared_rows:
+        return []
+    lines = [
+        "## The chip's cardinality met by weight sharing (not a thesis row)",
+        "",
+        "The chip lets each neuron's weights take at most k distinct non-zero values (sec. 4.3). The thesis's rows",
+        "meet that with L1 (at most k features, `fit_band`); weight sharing keeps every feature and clusters the",
+        "weights into k shared values, refit by logistic regression (`fit_band_shared`), run on the same chip.",
+        "Average precision / recall over the classes; spread: largest minus smallest over the four cardinalities",
+        "(the 110 column is the same model for both).",
+        "",
+        "| model | weights | 110 | 8 | 5 | 3 | precision spread | recall spread |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    spread = spreads(ev)
+    for weights, rows in _series(ev).items():
+        for s in spread[weights]:
+            kind, sv = s["model"], s["spatially_varying"]
+            cells = {r["cardinality"]: f"{r['precision']:.3f} / {r['recall']:.3f}"
+                     for r in rows if (r["model"], r["spatially_varying"]) == (kind, sv)}  # fmt: skip
+            name = f"{'local only' if kind == 'local' else 'full MRF'}, {'spatially varying' if sv else 'one model'}"
+            label = "L1 support (thesis)" if weights == "support" else "shared"
+            lines.append(f"| {name} | {label} | " + " | ".join(cells.get(k, "-") for k in (110, 8, 5, 3))
+                         + f" | {s['precision_spread']:.3f} | {s['recall_spread']:.3f} |")  # fmt: skip
+    return lines + [""]
+
+
 def write(ev, out_dir: Path, meta: dict, json_path: Path | None = None) -> list[Path]:
     out_dir = Path(out_dir)
     doc = {
@@ -135,6 +179,7 @@ def write(ev, out_dir: Path, meta: dict, json_path: Path | None = None) -> list[
         "calibrated_local": ev.calibrated_local,
         "bootstrap": ev.bootstrap,
         "region_pr": ev.region_pr,
+        "shared_weights": {"rows": ev.shared_rows, "cardinality_spread": spreads(ev)} if ev.shared_rows else {},
         **meta,
     }
     paths = [
