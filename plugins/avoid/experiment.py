@@ -5,8 +5,8 @@ is held out for validation; the feature scaler and the 32 models (4 classes x {o
 x cardinalities 110, 8, 5, 3) are fit on the rest, and 24 more that meet cardinalities 8, 5, 3 by weight
 sharing (dlrobo_avoid.model.fit_band_shared; reported beside the thesis's rows, not among them). BP's
 smoothing eps is chosen on the validation images (mean F2 over classes, which weighs recall over
-precision as the thesis asks of obstacle avoidance; float
-BP as the chip computes it; spatially varying cardinality-110 models). The label threshold is then
+precision as the thesis asks of obstacle avoidance; float BP as the chip computes it; spatially varying
+cardinality-110 models). The label threshold is then
 calibrated on the chip's own read-out (the validation F2 of spiking BP): reset-to-zero neurons fed by
 psi spikes of almost a threshold each lose part of every surplus, so mid-range mu rates on the chip run
 below the float BP's and a threshold chosen on the float BP would cost recall. The spike tuning of sec.
