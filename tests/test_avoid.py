@@ -80,6 +80,18 @@ def test_l1_sweep_fits_each_cardinality(k):
     assert beta >= 1.0
 
 
+def test_the_l1_sweep_does_not_depend_on_the_global_random_state():
+    rng = np.random.default_rng(6)
+    base = rng.random((3000, 5))  # near-copies of 5 features: the L1 solution's support is not unique
+    x = np.concatenate([base[:, [i % 5]] + 0.05 * rng.random((3000, 1)) for i in range(N_FEATURES)], axis=1)
+    y = (base.sum(axis=1) + rng.normal(0, 0.3, 3000) > 2.5).astype(int)
+    fits = []
+    for state in (1, 2):
+        np.random.seed(state)  # liblinear's shuffling draws its seed from here unless given one
+        fits.append(fit_band(x, y, 5))
+    assert np.array_equal(fits[0][0], fits[1][0]) and fits[0][1:] == fits[1][1:]
+
+
 def test_the_refit_on_the_support_undoes_the_shrinkage():
     """At cardinality 3 the L1 penalty is strong; refit on its support, the model is calibrated again
     (mean predicted probability = the positive rate) and finds more of the rare class."""
