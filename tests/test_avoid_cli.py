@@ -51,6 +51,17 @@ def test_detect_opens_the_chip_with_the_models_cardinality(app):
     assert result.exit_code == 0  # the chip is opened with the model's cardinality
 
 
+def test_detect_with_the_weight_sharing_models(app, tmp_path):
+    out = tmp_path / "map.json"
+    args = ["avoid", "detect", str(BENCH_FRAME), "--cardinality", "3", "--shared-weights", "--json", str(out)]
+    result = runner.invoke(app, args)
+    assert result.exit_code == 0, result.output
+    doc = json.loads(out.read_text())
+    assert doc["weights"] == "shared" and doc["spikes"] > 0 and 0.0 < doc["obstacle_fraction"] < 1.0
+    result = runner.invoke(app, ["avoid", "detect", str(BENCH_FRAME), "--cardinality", "110", "--shared-weights"])
+    assert result.exit_code == 2 and "no weight-sharing models at cardinality 110" in result.stderr
+
+
 def test_shipped_model_card_names_its_command():
     card = json.loads(SHIPPED_MODELS.with_suffix(".json").read_text())
     assert card["command"].startswith("dlrobo avoid train") and card["format"] == "dlrobo-avoid-models"

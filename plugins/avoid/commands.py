@@ -135,12 +135,17 @@ def _bp_time_figure(frames, bundle: Bundle, chip_for: ChipFor, path: Path) -> Pa
     return atomic_write_bytes(path, png)
 
 
-def obstacle_maps(rgb: np.ndarray, bundle: Bundle, cardinality: int, chip) -> tuple[dict, object]:
-    """Per-class mu rates (or float BP with chip None), one spiking run for all class models at once."""
+def obstacle_maps(rgb: np.ndarray, bundle: Bundle, cardinality: int, chip, shared: bool = False) -> tuple[dict, object]:
+    """Per-class mu rates (or float BP with chip None), one spiking run for all class models at once;
+    `shared`: the models that meet the cardinality by weight sharing."""
     if cardinality not in CARDINALITIES:
         raise BadInputError(f"cardinality must be one of {CARDINALITIES}, got {cardinality}")
+    if shared and any((c, 3, cardinality) not in bundle.shared for c in ds.CLASSES):
+        have = sorted({k for _, _, k in bundle.shared}, reverse=True)
+        raise BadInputError(f"the bundle has no weight-sharing models at cardinality {cardinality} (it has: "
+                            f"{', '.join(map(str, have)) or 'none; retrain with `dlrobo avoid train`'})")  # fmt: skip
     scaled = bundle.scaler(region_features(rgb))
-    models = [bundle.model(c, 3, cardinality) for c in ds.CLASSES]
+    models = [(bundle.shared if shared else bundle.models)[(c, 3, cardinality)] for c in ds.CLASSES]
     settings = bundle.tuned
     if chip is None:
         rates = [float_bp(psi_rates_ramp(m.logits(scaled), settings.epsilon), settings) for m in models]
@@ -149,11 +154,13 @@ def obstacle_maps(rgb: np.ndarray, bundle: Bundle, cardinality: int, chip) -> tu
     return dict(zip(ds.CLASSES, rates, strict=True)), run
 
 
-def detect_image(image: Path, chip, cardinality: int, models: Path, png: Path | None, json_out: Path | None) -> dict:
+def detect_image(
+    image: Path, chip, cardinality: int, models: Path, png: Path | None, json_out: Path | None, shared: bool = False
+) -> dict:
     bundle = Bundle.load(models)
     rgb = read_colour(image)
     start = time.perf_counter()
-    maps, run = obstacle_maps(rgb, bundle, cardinality, chip)
+    maps, run = obstacle_maps(rgb, bundle, cardinality, chip, shared)
     seconds = time.perf_counter() - start
     threshold = bundle.tuned.threshold
     labels = {c: m > threshold for c, m in maps.items()}
@@ -162,6 +169,7 @@ def detect_image(image: Path, chip, cardinality: int, models: Path, png: Path | 
         "image": str(image),
         "compute": "cpu (float BP)" if chip is None else getattr(chip, "name", "spiking"),
         "cardinality": cardinality,
+        "weights": "shared" if shared else "support",
         "obstacle_fraction": float(combined.mean()),
         "per_class_fraction": {c: float(v.mean()) for c, v in labels.items()},
         "grid": list(combined.shape),

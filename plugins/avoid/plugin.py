@@ -90,6 +90,10 @@ class AvoidTask(Task):
             image: Annotated[Path, typer.Argument(help="Colour image (any size >= 40x40; 320x240 as trained).")],
             compute: Annotated[str, typer.Option(help="neurochip, or cpu for float belief propagation.")] = "neurochip",
             cardinality: Annotated[int, typer.Option(help="Model cardinality: 110, 8, 5 or 3.")] = 8,
+            shared_weights: Annotated[
+                bool,
+                typer.Option("--shared-weights", help="The models that meet it by weight sharing (8, 5, 3), not L1."),
+            ] = False,
             models: Annotated[Path | None, typer.Option(help="Model bundle (default: the one shipped).")] = None,
             png: Annotated[Path | None, typer.Option(help="Write the obstacle map as a PNG.")] = None,
             json_out: Annotated[Path | None, typer.Option("--json", help="Write the result as JSON.")] = None,
@@ -98,7 +102,7 @@ class AvoidTask(Task):
             from dlrobo_avoid.commands import detect_image  # noqa: PLC0415
 
             chip = None if compute == "cpu" else task.chip(ctx, compute, "dlrobo avoid detect", cardinality)
-            detect_image(image, chip, cardinality, models or SHIPPED_MODELS, png, json_out)
+            detect_image(image, chip, cardinality, models or SHIPPED_MODELS, png, json_out, shared_weights)
 
         @app.command("eval")
         def evaluate(
