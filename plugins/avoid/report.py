@@ -128,6 +128,8 @@ def spreads(ev) -> dict:
 
 
 def _shared_lines(ev) -> list[str]:
+    from dlrobo_avoid.experiment import CARDINALITIES  # noqa: PLC0415
+
     if not ev.shared_rows:
         return []
     lines = [
@@ -139,7 +141,7 @@ def _shared_lines(ev) -> list[str]:
         "Average precision / recall over the classes; spread: largest minus smallest over the four cardinalities",
         "(the 110 column is the same model for both).",
         "",
-        "| model | weights | 110 | 8 | 5 | 3 | precision spread | recall spread |",
+        "| model | weights | " + " | ".join(map(str, CARDINALITIES)) + " | precision spread | recall spread |",
         "|---|---|---|---|---|---|---|---|",
     ]
     spread = spreads(ev)
@@ -150,7 +152,7 @@ def _shared_lines(ev) -> list[str]:
                      for r in rows if (r["model"], r["spatially_varying"]) == (kind, sv)}  # fmt: skip
             name = f"{'local only' if kind == 'local' else 'full MRF'}, {'spatially varying' if sv else 'one model'}"
             label = "L1 support (thesis)" if weights == "support" else "shared"
-            lines.append(f"| {name} | {label} | " + " | ".join(cells.get(k, "-") for k in (110, 8, 5, 3))
+            lines.append(f"| {name} | {label} | " + " | ".join(cells.get(k, "-") for k in CARDINALITIES)
                          + f" | {s['precision_spread']:.3f} | {s['recall_spread']:.3f} |")  # fmt: skip
     return lines + [""]
 
