@@ -287,3 +287,21 @@ def test_region_precision_recall_curves_and_matched_points():
     assert m["mrf_recall_at_local_precision"] == pytest.approx(1.0)
     assert m["local_recall_at_mrf_precision"] == pytest.approx(1.0)
     assert m["operating_points"]["local"] == {"precision": 0.75, "recall": 0.75}
+
+
+def test_error_anatomy_counts_boundary_misses_holes_and_specks():
+    from dlrobo_avoid.experiment import error_anatomy
+
+    gt = np.zeros((5, 6), bool)
+    gt[1:4, 1:4] = True  # a 3x3 obstacle
+    pred = gt.copy()
+    pred[2, 2] = False  # a hole in the middle: 4 predicted neighbours, not on the boundary
+    pred[1, 3] = False  # a miss at the obstacle's corner: boundary, 2 predicted neighbours
+    pred[4, 5] = True  # a speck far away: isolated, not on the boundary
+    pred[2, 4] = True  # a false alarm beside the obstacle: on the boundary, 1 predicted neighbour
+    a = error_anatomy({"trees": [(pred, gt)], "poles": [(gt, gt)]})
+    t = a["per_class"]["trees"]
+    assert t["positives"] == 9 and t["misses"] == 2 and t["misses_on_boundary"] == 1 and t["fillable_misses"] == 1
+    assert t["false_alarms"] == 2 and t["false_alarms_on_boundary"] == 1 and t["isolated_false_alarms"] == 2
+    assert t["fillable_recall"] == pytest.approx(1 / 9) and a["per_class"]["poles"]["misses"] == 0
+    assert a["all"]["positives"] == 18 and a["all"]["fillable_recall"] == pytest.approx((1 / 9 + 0) / 2)

@@ -181,3 +181,39 @@ def test_bp_family_example_compares_bp_settings_with_the_local_curve(avoid_tiny,
     # fixed point: centre c = 0.95 + 0.2 * 2 s - 0.1 and side s = 0.2 c - 0.1, so c = 0.81 / 0.92
     np.testing.assert_allclose(spread, [[0.2 * 0.81 / 0.92 - 0.1, 0.81 / 0.92, 0.2 * 0.81 / 0.92 - 0.1]], atol=1e-4)
     assert np.all(bp(logits, (0.1, 0.95, 0.2, 0.0, 0.0, 0.1)) == bp(logits, (0.1, 0.95, 0.0, 0.0, 0.0, 0.1)))
+
+
+def test_cell_feature_probe_sees_only_its_region_and_runs_the_pipeline(avoid_tiny, tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import numpy as np
+
+    from dlrobo_avoid.features import region_features
+
+    script = Path(__file__).resolve().parents[1] / "examples" / "avoid_cell_features.py"
+    sys.path.insert(0, str(script.parent))
+    try:
+        from avoid_cell_features import cell_features
+    finally:
+        sys.path.pop(0)
+    rng = np.random.default_rng(0)
+    img = rng.integers(0, 256, (80, 96, 3), dtype=np.uint8)
+    far = img.copy()
+    far[:, 56:] = 255 - far[:, 56:]  # changed from 4 cells right of column 2's cell on
+    ours, theirs = cell_features(img), cell_features(far)
+    assert ours.shape == (10, 12, 110) and np.isfinite(ours).all()
+    np.testing.assert_array_equal(ours[:, :3], theirs[:, :3])  # 32+ px from the change: filters don't reach
+    assert not np.allclose(region_features(img)[:, 2], region_features(far)[:, 2])  # 5x5 pooling does reach
+
+    out = tmp_path / "cells.json"
+    done = subprocess.run([sys.executable, str(script), str(avoid_tiny), "--json", str(out)],
+                          capture_output=True, text=True, timeout=900)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    rows = json.loads(out.read_text())["rows"]
+    assert [r["features"] for r in rows] == ["neighbourhood (shipped)", "cell only"]
+    for r in rows:
+        assert 0.0 <= r["fillable_recall"] <= 1.0 and r["gain"][1] == pytest.approx(r["mrf"][1] - r["local"][1])
+    bad = subprocess.run([sys.executable, str(script), str(tmp_path / "none")], capture_output=True, text=True)
+    assert bad.returncode == 2 and "error:" in bad.stderr

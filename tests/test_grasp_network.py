@@ -89,8 +89,10 @@ def test_eval_fit_picks_the_weight_decay_on_validation(monkeypatch):
 
     def cases(m):
         values = rng.normal(size=(m, 7, 24, 24)).astype(np.float32)
-        labels = (values[:, 0, 8:16, 8:16].mean((1, 2)) > 0).astype(np.int64)  # depth in the centre decides
-        values[:, 0, 8:16, 8:16] += np.where(labels, 1.0, -1.0)[:, None, None]
+        labels = (rng.random(m) < 0.5).astype(np.int64)
+        # the depth channel decides, spread over the patch: a signal in 64 of the 4032 inputs left the
+        # weakly decayed network on its constant-output plateau in about half the draws (seeds, versions)
+        values[:, 0] += np.where(labels, 0.5, -0.5)[:, None, None]
         masks = np.ones(values.shape, bool)
         return Cases(values, masks, np.ones(values.shape, np.float32), labels, np.arange(m))
 

@@ -61,7 +61,10 @@ class Frames:
         return [i for i, s in enumerate(self.samples) if s.obstacle_class == cls and s.split == split]
 
 
-def load_frames(root: Path, progress: Progress | None = None) -> Frames:
+def load_frames(
+    root: Path, progress: Progress | None = None, features: Callable[[np.ndarray], np.ndarray] = region_features
+) -> Frames:
+    """Every readable image of a dataset with its region features (`features`, sec. 4.4.3's by default)."""
     samples = load(root)
     kept, feats, labs, pixels, images, skipped = [], [], [], [], [], 0
     for k, sample in enumerate(samples):
@@ -71,7 +74,7 @@ def load_frames(root: Path, progress: Progress | None = None) -> Frames:
             continue
         rgb, obstacle = read
         kept.append(sample)
-        feats.append(region_features(rgb))
+        feats.append(features(rgb))
         labs.append(region_labels(obstacle))
         pixels.append(obstacle)
         images.append(rgb)
@@ -264,6 +267,7 @@ class Evaluation:
     bootstrap: dict = field(default_factory=dict)  # 95% intervals of local vs MRF over resampled test images
     region_pr: dict = field(default_factory=dict)  # test precision-recall curves of both, thresholds swept
     shared_rows: list[dict] = field(default_factory=list)  # the rows again, cardinality met by weight sharing
+    error_anatomy: dict = field(default_factory=dict)  # where local and MRF errors lie (spatially varying, 110)
 
 
 def _row(model, sv, k, per_class) -> dict:
@@ -361,6 +365,10 @@ def evaluate(frames: Frames, bundle: Bundle, chip_for: Callable[[int], object], 
         bootstrap_gain(counts_of["local"], counts_of["mrf"]),
         matched_operating_points(curves, rows),
         shared_rows,
+        {
+            kind: error_anatomy({c: [(keep[(kind, c, i)], frames.labels[i]) for i in test[c]] for c in CLASSES})
+            for kind in ("local", "mrf")
+        },
     )
 
 
@@ -417,6 +425,43 @@ def bootstrap_gain(local: dict, mrf: dict, resamples: int = 2000, seed: int = 0)
         "resamples": resamples,
         "rows": "spatially varying, cardinality 110",
     }
+
+
+def _four_neighbours(grid: np.ndarray) -> np.ndarray:
+    """(4, rows, cols) int: each region's up, down, left and right neighbour's value, -1 off the image."""
+    pad = np.pad(grid.astype(np.int8), 1, constant_values=-1)
+    return np.stack([pad[:-2, 1:-1], pad[2:, 1:-1], pad[1:-1, :-2], pad[1:-1, 2:]])
+
+
+def error_anatomy(frames_of: dict[str, list[tuple[np.ndarray, np.ndarray]]]) -> dict:
+    """Where a method's region errors lie, per class from lists of (prediction, ground truth) grids.
+
+    Neighbours are the 4-way ones inside the image. A region is on the boundary when a neighbour has the
+    other ground-truth label. A miss is fillable when at most one of its neighbours is not predicted
+    obstacle (the holes that smoothing fills), a false alarm isolated when at most one is predicted
+    obstacle (the specks it removes). `fillable_recall`: the recall that filling every fillable miss would
+    add; under "all", the counts summed and `fillable_recall` averaged over the classes (as Table 4.1's
+    averages are).
+    """
+    keys = ("positives", "misses", "misses_on_boundary", "fillable_misses",
+            "false_alarms", "false_alarms_on_boundary", "isolated_false_alarms")  # fmt: skip
+    per_class = {}
+    for c, pairs in frames_of.items():
+        total = dict.fromkeys(keys, 0)
+        for pred, gt in pairs:
+            truth_nb, pred_nb = _four_neighbours(gt), _four_neighbours(pred)
+            inside = (truth_nb >= 0).sum(axis=0)
+            boundary = np.any((truth_nb >= 0) & (truth_nb != gt), axis=0)
+            predicted = (pred_nb == 1).sum(axis=0)
+            miss, alarm = gt & ~pred, pred & ~gt
+            counts = (gt.sum(), miss.sum(), (miss & boundary).sum(), (miss & (predicted >= inside - 1)).sum(),
+                      alarm.sum(), (alarm & boundary).sum(), (alarm & (predicted <= 1)).sum())  # fmt: skip
+            for k, v in zip(keys, counts, strict=True):
+                total[k] += int(v)
+        per_class[c] = total | {"fillable_recall": total["fillable_misses"] / max(total["positives"], 1)}
+    summed = {k: sum(x[k] for x in per_class.values()) for k in keys}
+    average = float(np.mean([x["fillable_recall"] for x in per_class.values()])) if per_class else 0.0
+    return {"per_class": per_class, "all": summed | {"fillable_recall": average}}
 
 
 PR_THRESHOLDS = tuple(np.round(np.linspace(0.01, 0.99, 99), 2))  # holds every read-out threshold

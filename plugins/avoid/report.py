@@ -60,6 +60,7 @@ def markdown(ev, meta: dict) -> str:
         f"on {ev.agreement['eq_4_12']:.1%}.",
         "",
         *_comparison_lines(ev),
+        *_anatomy_lines(ev),
         *_shared_lines(ev),
         f"Test images per class: {ev.counts['test_images']}; unreadable images skipped: {ev.counts['skipped_images']}.",
         "",
@@ -110,6 +111,32 @@ def _comparison_lines(ev) -> list[str]:
         "the same way on the chip.",
         "",
     ]
+
+
+def _anatomy_lines(ev) -> list[str]:
+    a = ev.error_anatomy
+    if not a:
+        return []
+    lines = [
+        "Where the errors lie (spatially varying, cardinality 110, test regions; all: counts summed, fillable",
+        "recall averaged over the classes). Neighbours: the 4-way ones inside the image. On the boundary: a",
+        "neighbour has the other true label. Fillable miss: all its neighbours but at most one predicted obstacle",
+        "(a hole smoothing fills). Isolated false alarm: at most one neighbour predicted obstacle (a speck it",
+        "removes). Fillable recall: the recall that filling every fillable miss would add.",
+        "",
+        "| class | method | obstacle regions | misses | on the boundary | fillable | fillable recall "
+        "| false alarms | on the boundary | isolated |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for c in (*CLASS_ORDER, "all"):
+        for kind, name in (("local", "local only"), ("mrf", "full MRF")):
+            x = a[kind]["all"] if c == "all" else a[kind]["per_class"][c]
+            lines.append(
+                f"| {c} | {name} | {x['positives']} | {x['misses']} | {x['misses_on_boundary']} | "
+                f"{x['fillable_misses']} | {x['fillable_recall']:.3f} | {x['false_alarms']} | "
+                f"{x['false_alarms_on_boundary']} | {x['isolated_false_alarms']} |"
+            )
+    return lines + [""]
 
 
 def _series(ev) -> dict[str, list[dict]]:
@@ -181,6 +208,7 @@ def write(ev, out_dir: Path, meta: dict, json_path: Path | None = None) -> list[
         "calibrated_local": ev.calibrated_local,
         "bootstrap": ev.bootstrap,
         "region_pr": ev.region_pr,
+        "error_anatomy": ev.error_anatomy,
         "shared_weights": {"rows": ev.shared_rows, "cardinality_spread": spreads(ev)} if ev.shared_rows else {},
         **meta,
     }
