@@ -1,6 +1,6 @@
 """Is BP's small gain on this data because the local features already see the neighbouring regions?
 
-    python examples/avoid_cell_features.py [DATA] [--json J]
+    python examples/avoid_cell_features.py [DATA] [--features both|cell|neighbourhood] [--json J]
 
 Sec. 4.4.3 takes "the maximum and average of this absolute value over a local area"; `dlrobo_avoid.features`
 reads the local area as the 3x3 and 5x5 neighbourhoods of cells, so the local classifier sees up to 40 px
@@ -92,11 +92,13 @@ def headline(ev) -> dict:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("data", nargs="?", default="out/avoid-data")
+    ap.add_argument("--features", choices=("both", "cell", "neighbourhood"), default="both")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
+    sets = {"neighbourhood": ("neighbourhood (shipped)", F.region_features), "cell": ("cell only", cell_features)}
     try:
         results = {}
-        for name, features in (("neighbourhood (shipped)", F.region_features), ("cell only", cell_features)):
+        for name, features in [v for k, v in sets.items() if args.features in (k, "both")]:
             frames = load_frames(Path(args.data), features=features)
             results[name] = headline(evaluate(frames, train_bundle(frames, chip(max(CARDINALITIES))), chip))
     except DlroboError as e:

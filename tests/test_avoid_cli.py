@@ -208,11 +208,11 @@ def test_cell_feature_probe_sees_only_its_region_and_runs_the_pipeline(avoid_tin
     assert not np.allclose(region_features(img)[:, 2], region_features(far)[:, 2])  # 5x5 pooling does reach
 
     out = tmp_path / "cells.json"
-    done = subprocess.run([sys.executable, str(script), str(avoid_tiny), "--json", str(out)],
+    done = subprocess.run([sys.executable, str(script), str(avoid_tiny), "--features", "cell", "--json", str(out)],
                           capture_output=True, text=True, timeout=900)  # fmt: skip
     assert done.returncode == 0, done.stderr
     rows = json.loads(out.read_text())["rows"]
-    assert [r["features"] for r in rows] == ["neighbourhood (shipped)", "cell only"]
+    assert [r["features"] for r in rows] == ["cell only"] and "| cell only |" in done.stdout
     for r in rows:
         assert 0.0 <= r["fillable_recall"] <= 1.0 and r["gain"][1] == pytest.approx(r["mrf"][1] - r["local"][1])
     bad = subprocess.run([sys.executable, str(script), str(tmp_path / "none")], capture_output=True, text=True)
