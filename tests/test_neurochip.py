@@ -88,6 +88,67 @@ def test_weight_range_and_integers_are_enforced():
         run_network(net([[1, 0]], [10], [0], 1), np.zeros(2), 1)
 
 
+def test_the_accumulator_limit_is_enforced():
+    wide = ChipSpec(weight_min=-(1 << 30), weight_max=1 << 30)
+    with pytest.raises(BadInputError, match="neuron 0 has 2 synapses.*32-bit"):
+        run_network(net([[1 << 30, 1 << 30, 0]], [10], [0], 2), np.zeros(2), 1, spec=wide)
+    with pytest.raises(BadInputError, match="32-bit range"):
+        run_network(net([[1, 0]], [10], [0], 1), np.zeros(1), 1, initial_potential=np.array([1 << 31]))
+
+
+def _reference_run(weights, threshold, leak, floor, n_axons, q, ticks):
+    """Eq. 4.1 tick by tick in plain Python integers (dense weights, every source scanned)."""
+    n = len(threshold)
+    z, spiked, phase = [0] * n, [False] * n, [0] * n_axons
+    counts, events, trace = [0] * n, 0, []
+    for _ in range(ticks):
+        sources = []
+        for a in range(n_axons):
+            phase[a] += q[a]
+            if phase[a] >= 256:
+                phase[a] -= 256
+                sources.append(a)
+        sources += [n_axons + j for j in range(n) if spiked[j]]
+        acc = [0] * n
+        for src in sources:
+            for i in range(n):
+                if weights[i][src]:
+                    acc[i] += weights[i][src]
+                    events += 1
+        for i in range(n):
+            v = z[i] + acc[i] - leak[i]
+            spiked[i] = v >= threshold[i]
+            z[i] = 0 if spiked[i] else max(v, floor[i])
+            counts[i] += spiked[i]
+        trace.append(list(z))
+    return counts, events, trace
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_random_networks_match_a_plain_reference_of_eq_4_1(seed):
+    # axons with no, one (the branch-free path) and several targets; excitatory and inhibitory recurrence
+    rng = np.random.default_rng(seed)
+    n, n_axons, ticks = 12, 9, 60
+    weights = np.zeros((n, n_axons + n), np.int64)
+    for a in range(n_axons):
+        targets = rng.choice(n, size=a % 4, replace=False)
+        weights[targets, a] = rng.integers(1, 40, targets.size)
+    recurrent = rng.random((n, n)) < 0.3
+    weights[:, n_axons:][recurrent] = rng.integers(-30, 30, recurrent.sum())
+    weights[:, n_axons:] = np.where(np.eye(n, dtype=bool), 0, weights[:, n_axons:])
+    threshold = rng.integers(20, 60, n)
+    leak = rng.integers(-3, 4, n)
+    floor = np.where(rng.random(n) < 0.5, 0, -50)
+    rates = rng.random(n_axons)
+    network = SpikingNetwork(n_axons, threshold, leak, sp.csc_matrix(weights), floor=floor)
+    run = run_network(network, rates, ticks, record=np.arange(n), spec=ChipSpec(cardinality=n + n_axons))
+    q = rates_to_phase_steps(rates).tolist()
+    counts, events, trace = _reference_run(weights.tolist(), threshold.tolist(), leak.tolist(), floor.tolist(),
+                                           n_axons, q, ticks)  # fmt: skip
+    assert run.spike_counts.tolist() == counts and run.synaptic_events == events
+    assert run.potentials.tolist() == trace
+
+
 def test_energy_counts_every_spike_at_the_chip_cost():
     run = run_network(net([[3, 0]], [10], [1], 1), np.array([1.0]), 12)
     assert run.energy_j == pytest.approx((2 + 12) * 45e-12)

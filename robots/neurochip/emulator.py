@@ -8,7 +8,9 @@ Each tick t, for every neuron i (integer arithmetic throughout):
 
 Input axons are rate coded (eq. 4.2) with a deterministic integer phase accumulator: an axon with
 rate q / Q spikes exactly q times in every Q ticks, evenly spread. Spike delivery is event driven
-(only the fan-out of neurons that spiked is touched), the neuron update is a parallel loop.
+(only the fan-out of the axons and neurons that spiked is touched), and the neuron update is one
+serial pass that also lists the neurons that fired (a parallel loop was no faster on 2 cores: the
+per-tick thread hand-off costs what it saves).
 
 Energy model: every spike (neuron or input axon) costs `pj_per_spike` (45 pJ on the cited chip).
 """
@@ -42,10 +44,19 @@ class ChipSpec:
         """Refuse a network that breaks the chip's limits, saying which limit and where."""
         if net.n_neurons > self.max_neurons:
             raise BadInputError(f"network has {net.n_neurons} neurons; the chip holds at most {self.max_neurons}")
-        w = net.weights.data
+        w_all = net.weights
+        w = w_all.data
         if w.size and (w.min() < self.weight_min or w.max() > self.weight_max):
             raise BadInputError(
                 f"synaptic weights span [{w.min()}, {w.max()}]; the chip allows [{self.weight_min}, {self.weight_max}]"
+            )
+        fan_in = np.bincount(w_all.indices, minlength=net.n_neurons) if w.size else np.zeros(1, np.int64)
+        reach = int(fan_in.max()) * max(abs(self.weight_min), abs(self.weight_max))
+        if reach >= 1 << 31:
+            worst = int(np.argmax(fan_in))
+            raise BadInputError(
+                f"neuron {worst} has {int(fan_in[worst])} synapses: one tick's input could overflow the chip's "
+                "32-bit accumulator"
             )
         distinct = net.distinct_weights_per_neuron()
         if distinct.size and distinct.max() > self.cardinality:
@@ -58,54 +69,51 @@ class ChipSpec:
 
 @numba.njit(cache=True)
 def _deliver(acc, ptr, idx, w, source):
-    events = 0
     for k in range(ptr[source], ptr[source + 1]):
         acc[idx[k]] += w[k]
-        events += 1
-    return events
-
-
-@numba.njit(parallel=True, cache=True)
-def _update(z, acc, thr, leak, floor, spiked, counts, count):
-    n = z.shape[0]
-    fired = 0
-    for i in numba.prange(n):
-        v = z[i] + acc[i] - leak[i]
-        acc[i] = 0
-        if v >= thr[i]:
-            z[i] = 0
-            spiked[i] = True
-            if count:
-                counts[i] += 1
-            fired += 1
-        else:
-            z[i] = v if v > floor[i] else floor[i]
-            spiked[i] = False
-    return fired
+    return ptr[source + 1] - ptr[source]
 
 
 @numba.njit(cache=True)
 def _run(ticks, count_from, z, thr, leak, floor, ptr, idx, w, q, resolution, rec, pot_trace, spk_trace):
     n_axons = q.shape[0]
     n = z.shape[0]
-    acc = np.zeros(n, np.int64)
-    spiked = np.zeros(n, np.bool_)
-    counts = np.zeros(n, np.int64)
+    acc = np.zeros(n, np.int32)
+    spiked = np.zeros(n, np.bool_)  # S_t, kept for the recorded neurons' traces
+    fired = np.empty(n, np.int64)  # the neurons of S_t, so that delivery touches only those
+    n_fired = 0
+    counts = np.zeros(n, np.int32)
     phase = np.zeros(n_axons, np.int64)
     axon_spikes = 0
     neuron_spikes = 0
     events = 0
     for t in range(ticks):
         for a in range(n_axons):  # Y_t of the input axons
-            phase[a] += q[a]
-            if phase[a] >= resolution:
-                phase[a] -= resolution
-                axon_spikes += 1
+            p = phase[a] + q[a]
+            spike = p >= resolution
+            phase[a] = p - resolution * spike
+            axon_spikes += spike
+            k0 = ptr[a]
+            if ptr[a + 1] - k0 == 1:  # one target (a feature axon of one psi unit): add w * spike, no branch
+                acc[idx[k0]] += w[k0] * spike
+                events += spike
+            elif spike:
                 events += _deliver(acc, ptr, idx, w, a)
-        for j in range(n):  # Y_t of the neurons (S_t, fired last tick)
-            if spiked[j]:
-                events += _deliver(acc, ptr, idx, w, n_axons + j)
-        neuron_spikes += _update(z, acc, thr, leak, floor, spiked, counts, t >= count_from)
+        for f in range(n_fired):  # Y_t of the neurons (S_t, fired last tick)
+            events += _deliver(acc, ptr, idx, w, n_axons + fired[f])
+        count = t >= count_from
+        for i in range(n):  # integrate, leak, threshold, reset or floor: branch-free, so it vectorises
+            v = np.int64(z[i]) + acc[i] - leak[i]  # 64-bit sum; what is stored lies in [floor, threshold)
+            acc[i] = 0
+            fire = v >= thr[i]
+            z[i] = 0 if fire else max(v, floor[i])
+            spiked[i] = fire
+            counts[i] += fire and count
+        n_fired = 0
+        for i in range(n):  # list S_{t+1} without a branch: write always, advance on a spike
+            fired[n_fired] = i
+            n_fired += spiked[i]
+        neuron_spikes += n_fired
         for r in range(rec.shape[0]):
             pot_trace[t, r] = z[rec[r]]
             spk_trace[t, r] = spiked[rec[r]]
@@ -142,8 +150,13 @@ def run_network(
     if ticks < 0:
         raise BadInputError("ticks must be >= 0")
     n = net.n_neurons
-    z = np.zeros(n, np.int64) if initial_potential is None else np.asarray(initial_potential, np.int64).copy()
-    floor = np.full(n, NO_FLOOR, np.int64) if net.floor is None else net.floor.astype(np.int64)
+    z = np.zeros(n, np.int32)
+    if initial_potential is not None:
+        start = np.asarray(initial_potential)
+        if start.shape != (n,) or not np.all(np.abs(start) < 1 << 31):
+            raise BadInputError(f"initial potentials must be {n} values within the chip's 32-bit range")
+        z[:] = start
+    floor = np.full(n, NO_FLOOR, np.int32) if net.floor is None else net.floor.astype(np.int32)
     rec = np.zeros(0, np.int64) if record is None else np.asarray(record, np.int64)
     pot = np.zeros((ticks, rec.size), np.int64)
     spk = np.zeros((ticks, rec.size), np.bool_)
@@ -152,12 +165,12 @@ def run_network(
         ticks,
         count_from,
         z,
-        net.threshold.astype(np.int64),
-        net.leak.astype(np.int64),
+        net.threshold.astype(np.int32),
+        net.leak.astype(np.int32),
         floor,
         w.indptr.astype(np.int64),
         w.indices.astype(np.int64),
-        w.data.astype(np.int64),
+        w.data.astype(np.int32),
         rates_to_phase_steps(axon_rates),
         RATE_RESOLUTION,
         rec,
