@@ -8,9 +8,9 @@ Each tick t, for every neuron i (integer arithmetic throughout):
 
 Input axons are rate coded (eq. 4.2) with a deterministic integer phase accumulator: an axon with
 rate q / Q spikes exactly q times in every Q ticks, evenly spread. Spike delivery is event driven
-(only the fan-out of the axons and neurons that spiked is touched), and the neuron update is one
-serial pass that also lists the neurons that fired (a parallel loop was no faster on 2 cores: the
-per-tick thread hand-off costs what it saves).
+(only the fan-out of the axons and neurons that spiked is touched). The neuron update is a branch-free
+serial pass over 32-bit state, followed by a pass that lists the neurons that fired (a parallel loop was
+no faster on 2 cores: the per-tick thread hand-off costs what it saves).
 
 Energy model: every spike (neuron or input axon) costs `pj_per_spike` (45 pJ on the cited chip).
 """
@@ -44,13 +44,13 @@ class ChipSpec:
         """Refuse a network that breaks the chip's limits, saying which limit and where."""
         if net.n_neurons > self.max_neurons:
             raise BadInputError(f"network has {net.n_neurons} neurons; the chip holds at most {self.max_neurons}")
-        w_all = net.weights
-        w = w_all.data
+        weights = net.weights
+        w = weights.data
         if w.size and (w.min() < self.weight_min or w.max() > self.weight_max):
             raise BadInputError(
                 f"synaptic weights span [{w.min()}, {w.max()}]; the chip allows [{self.weight_min}, {self.weight_max}]"
             )
-        fan_in = np.bincount(w_all.indices, minlength=net.n_neurons) if w.size else np.zeros(1, np.int64)
+        fan_in = np.bincount(weights.indices, minlength=net.n_neurons) if w.size else np.zeros(1, np.int64)
         reach = int(fan_in.max()) * max(abs(self.weight_min), abs(self.weight_max))
         if reach >= 1 << 31:
             worst = int(np.argmax(fan_in))
