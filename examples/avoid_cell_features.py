@@ -19,7 +19,6 @@ import argparse
 import sys
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from dlrobo.compose import open_backend
@@ -36,11 +35,7 @@ def cell_features(rgb: np.ndarray) -> np.ndarray:
         raise BadInputError(f"expected an (H, W, 3) uint8 colour image, got {rgb.shape} {rgb.dtype}")
     grid = F.RegionGrid.of(*rgb.shape[:2])
     rgb = rgb[: grid.rows * F.CELL, : grid.cols * F.CELL]
-    grey = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY).astype(np.float32) / 255.0
-    half = cv2.pyrDown(grey)
-    responses = [cv2.filter2D(grey, cv2.CV_32F, k) for k in F._gabor_kernels()]
-    responses += [cv2.filter2D(half, cv2.CV_32F, k) for k in F._gabor_kernels()]
-    responses += [cv2.GaussianBlur(grey, (0, 0), a) - cv2.GaussianBlur(grey, (0, 0), b) for a, b in F.DOG_SCALES]
+    grey, responses = F.filter_responses(rgb)
     out = []
     for r in responses:
         c = F.CELL if r.shape[0] == grid.rows * F.CELL else F.CELL // 2  # full- or half-size map
@@ -57,16 +52,8 @@ def cell_features(rgb: np.ndarray) -> np.ndarray:
             np.sqrt(np.maximum(asq - absolute**2, 0.0)),
             np.sqrt(np.maximum(sq - mean**2, 0.0)),
         ]
-    colour = rgb.astype(np.float32) / 255.0
-    mean_rgb = F._cells(colour, grid)
-    std_rgb = np.sqrt(np.maximum(F._cells(colour * colour, grid) - mean_rgb**2, 0.0))
-    hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV_FULL).astype(np.float32)
-    hue = hsv[..., 0] * (2 * np.pi / 256.0)
     cells = grey.reshape(grid.rows, F.CELL, grid.cols, F.CELL)
-    out += [mean_rgb[..., i] for i in range(3)] + [std_rgb[..., i] for i in range(3)]
-    out += [F._cells(np.cos(hue), grid), F._cells(np.sin(hue), grid)]
-    out += [F._cells(hsv[..., 1] / 255.0, grid), F._cells(hsv[..., 2] / 255.0, grid)]
-    out += [cells.max(axis=(1, 3)), cells.min(axis=(1, 3))]
+    out += F.colour_statistics(rgb, grid) + [cells.max(axis=(1, 3)), cells.min(axis=(1, 3))]
     return np.stack(out, axis=-1).astype(np.float32)
 
 

@@ -88,11 +88,7 @@ def region_features(rgb: np.ndarray) -> np.ndarray:
         raise BadInputError(f"expected an (H, W, 3) uint8 colour image, got {rgb.shape} {rgb.dtype}")
     grid = RegionGrid.of(*rgb.shape[:2])
     rgb = rgb[: grid.rows * CELL, : grid.cols * CELL]
-    grey = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY).astype(np.float32) / 255.0
-    half = cv2.pyrDown(grey)  # blurred and halved: the same kernels there are the coarser scale
-    responses = [cv2.filter2D(grey, cv2.CV_32F, k) for k in _gabor_kernels()]
-    responses += [cv2.filter2D(half, cv2.CV_32F, k) for k in _gabor_kernels()]
-    responses += [cv2.GaussianBlur(grey, (0, 0), a) - cv2.GaussianBlur(grey, (0, 0), b) for a, b in DOG_SCALES]
+    grey, responses = filter_responses(rgb)
     out = []
     for r in responses:
         mean = _cells(r, grid)
@@ -108,19 +104,33 @@ def region_features(rgb: np.ndarray) -> np.ndarray:
             cv2.blur(absolute, (5, 5), borderType=cv2.BORDER_REPLICATE),
             np.sqrt(np.maximum(sq - mean * mean, 0.0)),
         ]
+    grey_cells = _cells(grey, grid)
+    grey5 = cv2.blur(grey_cells, (5, 5), borderType=cv2.BORDER_REPLICATE)
+    grey5_sq = cv2.blur(grey_cells * grey_cells, (5, 5), borderType=cv2.BORDER_REPLICATE)
+    out += colour_statistics(rgb, grid) + [grey5, np.sqrt(np.maximum(grey5_sq - grey5**2, 0.0))]
+    return np.stack(out, axis=-1).astype(np.float32)
+
+
+def filter_responses(rgb: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
+    """The grey image of a grid-cropped uint8 image and its 14 filter responses (module docstring)."""
+    grey = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY).astype(np.float32) / 255.0
+    half = cv2.pyrDown(grey)  # blurred and halved: the same kernels there are the coarser scale
+    responses = [cv2.filter2D(grey, cv2.CV_32F, k) for k in _gabor_kernels()]
+    responses += [cv2.filter2D(half, cv2.CV_32F, k) for k in _gabor_kernels()]
+    responses += [cv2.GaussianBlur(grey, (0, 0), a) - cv2.GaussianBlur(grey, (0, 0), b) for a, b in DOG_SCALES]
+    return grey, responses
+
+
+def colour_statistics(rgb: np.ndarray, grid: RegionGrid) -> list[np.ndarray]:
+    """The first 10 colour features per cell: mean and deviation of R, G, B, hue (cos, sin), S, V."""
     colour = rgb.astype(np.float32) / 255.0
     mean_rgb = _cells(colour, grid)
     std_rgb = np.sqrt(np.maximum(_cells(colour * colour, grid) - mean_rgb**2, 0.0))
     hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV_FULL).astype(np.float32)
     hue = hsv[..., 0] * (2 * np.pi / 256.0)
-    grey_cells = _cells(grey, grid)
-    grey5 = cv2.blur(grey_cells, (5, 5), borderType=cv2.BORDER_REPLICATE)
-    grey5_sq = cv2.blur(grey_cells * grey_cells, (5, 5), borderType=cv2.BORDER_REPLICATE)
-    out += [mean_rgb[..., i] for i in range(3)] + [std_rgb[..., i] for i in range(3)]
+    out = [mean_rgb[..., i] for i in range(3)] + [std_rgb[..., i] for i in range(3)]
     out += [_cells(np.cos(hue), grid), _cells(np.sin(hue), grid)]
-    out += [_cells(hsv[..., 1] / 255.0, grid), _cells(hsv[..., 2] / 255.0, grid)]
-    out += [grey5, np.sqrt(np.maximum(grey5_sq - grey5**2, 0.0))]
-    return np.stack(out, axis=-1).astype(np.float32)
+    return out + [_cells(hsv[..., 1] / 255.0, grid), _cells(hsv[..., 2] / 255.0, grid)]
 
 
 def region_labels(obstacle: np.ndarray, min_fraction: float = 0.5) -> np.ndarray:
