@@ -218,12 +218,15 @@ def test_varied_viewpoints_span_the_robots_head_cameras():
     assert all(eye[0] < target[0] for eye, target in views)  # from the robot's side of the table
 
 
-def test_a_dataset_resumes_only_with_its_own_viewpoints(tmp_path):
+def test_a_dataset_resumes_only_with_its_own_viewpoints_and_labelling(tmp_path):
     (tmp_path / "records.jsonl").write_text(json.dumps({"index": 0, "viewpoints": "fixed", "skipped": "x"}) + "\n")
     with pytest.raises(Exception, match="fixed viewpoints"):
         gd.generate(tmp_path, preset="tiny", viewpoints="varied")
     with pytest.raises(Exception, match="viewpoints must be one of"):
         gd.generate(tmp_path, preset="tiny", viewpoints="sideways")
+    (tmp_path / "records.jsonl").write_text(json.dumps({"index": 0, "viewpoints": "fixed", "skipped": "x"}) + "\n")
+    with pytest.raises(Exception, match="labelled by dataset version 3"):  # records before v4 carry no version
+        gd.generate(tmp_path, preset="tiny", viewpoints="fixed")
     (tmp_path / "manifest.json").write_text(json.dumps({"format": gd.FORMAT, "seed": 4, "viewpoints": "varied"}))
     judge = gd.TrialJudge.for_data(tmp_path)
     assert (judge.seed, judge.viewpoints) == (4, "varied")

@@ -6,25 +6,24 @@ from dlrobo_grasp import dataset as gd
 from dlrobo_grasp.training import Cases
 
 
-def test_neighbours_are_one_lattice_step_and_one_angle_step_away_and_untried():
-    deg = np.radians
-    rows = np.array(
-        [
-            [100, 100, deg(15), 40, 20],  # the success
-            [110, 100, deg(30), 40, 20],  # one step right, one angle step
-            [110, 110, deg(15), 60, 20],  # diagonal step, other size
-            [100, 100, deg(180), 40, 20],  # same place, 165 deg = -15 deg away (wrap)
-            [120, 100, deg(15), 40, 20],  # two steps away
-            [100, 100, deg(45), 40, 20],  # two angle steps
-            [100, 110, deg(15), 40, 20],  # near, but already tried
-        ]
-    )
-    tried = np.zeros(len(rows), bool)
-    tried[[0, 6]] = True
-    rng = np.random.default_rng(0)
-    found = set(gd._neighbours(rows, 0, tried, rng).tolist())
-    assert found == {1, 2, 3}
-    assert len(gd._neighbours(np.repeat(rows[:1], 10, axis=0), 0, np.eye(10, dtype=bool)[0], rng)) == gd.NEIGHBOURS
+def test_trials_are_distinct_spread_over_the_search_space_and_two_in_three_look_like_grasps():
+    mask = np.zeros((200, 300), bool)
+    mask[80:120, 50:250] = True  # a bar 200 px long, 40 px high
+    xs, ys = np.meshgrid(np.arange(55, 250, 10) + 0.5, np.arange(85, 120, 10) + 0.5)
+    rows = np.array([[x, y, a, o, 20] for x, y in zip(xs.ravel(), ys.ravel(), strict=True)
+                     for a in np.radians([15, 90]) for o in (30, 60)], float)  # fmt: skip
+    axis = np.stack([np.cos(rows[:, 2]), np.sin(rows[:, 2])], 1) * rows[:, 3:4] / 2
+
+    def on(p):
+        return mask[p[:, 1].astype(int).clip(0, 199), p[:, 0].astype(int).clip(0, 299)]
+
+    looks = on(rows[:, :2]) & ~on(rows[:, :2] - axis) & ~on(rows[:, :2] + axis)
+    assert 0 < looks.sum() < len(rows) / 2
+    order = gd.trial_order(rows, mask, np.random.default_rng(0))
+    assert len(order) == min(gd.MAX_TRIALS, len(rows)) and len(set(order.tolist())) == len(order)
+    first = order[:60]
+    assert abs(looks[first].mean() - 2 / 3) < 0.1  # interleaved: two guided, one from anywhere
+    assert np.ptp(rows[first, 0]) > 150  # spread along the whole bar, not grown around one success
 
 
 def _cases(labels, owners):

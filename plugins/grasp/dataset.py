@@ -3,12 +3,13 @@
 Image i is drawn from the seed sequence (seed, i): an object of the procedural library (its id is the
 object id of z.txt), placed on the white table at a random position and yaw, seen by the Kinect-like
 camera (with its noise and missing returns), plus the bare table as background image. Candidate
-rectangles come from the detection search space (background subtraction, PR2 gripper limits); up to
-MAX_TRIALS of them (see `trial_order`) are executed as simulated grasp trials, the gripper opened to the
-rectangle's opening, until MAX_POSITIVES positives and MAX_NEGATIVES negatives are found. After each
-success, up to NEIGHBOURS untried lattice neighbours of it (one position step, one angle step) are tried
-next, as a person labelling Cornell marks several rectangles around a good grasp; so the labels cover
-the graspable regions densely. An image without any positive is skipped (counted in the manifest).
+rectangles come from the detection search space (background subtraction, PR2 gripper limits); MAX_TRIALS
+of them (see `trial_order`) are executed as simulated grasp trials, the gripper opened to the rectangle's
+opening. Every success is written as a positive, and as many failures as there are successes (at least
+MIN_NEGATIVES, the first in trial order) as negatives. The trials are spread over the whole search space
+rather than grown around the first successes, so the positives cover every graspable region of the
+object, as dense labels must for the rectangle metric not to count a good unlabelled grasp as a miss.
+An image without any positive is skipped (counted in the manifest).
 Output: pcdNNNNr.png, pcdNNNN.txt (camera-frame points, mm), pcdNNNNcpos/cneg.txt, pcdb_NNNN.png,
 backgroundMapping.txt, z.txt and manifest.json; resumable through records.jsonl.
 """
@@ -16,7 +17,6 @@ backgroundMapping.txt, z.txt and manifest.json; resumable through records.jsonl.
 from __future__ import annotations
 
 import json
-from collections import deque
 from collections.abc import Callable
 from pathlib import Path
 
@@ -31,11 +31,10 @@ from dlrobo_grasp import cornell
 from dlrobo_grasp.rectangles import GraspRectangle
 from dlrobo_grasp.robot import top_down_grasp
 
-FORMAT, VERSION = "dlrobo-grasp-dataset", 3
+FORMAT, VERSION = "dlrobo-grasp-dataset", 4  # 4: spread trials, every success kept
 PRESETS = {"cornell": 1000, "medium": 500, "small": 200, "tiny": 3}
 VIEWPOINTS = ("fixed", "varied")
-MAX_TRIALS, MAX_POSITIVES, MAX_NEGATIVES, NEIGHBOURS = 96, 24, 12, 3
-NEIGHBOUR_PX, NEIGHBOUR_RAD = 15.0, np.radians(16.0)  # one lattice step (10 px, diagonals 14) and 15 deg
+MAX_TRIALS, MIN_NEGATIVES = 192, 12
 _STATE: dict = {}
 
 
@@ -73,14 +72,6 @@ def trial_order(rows: np.ndarray, mask: np.ndarray, rng: np.random.Generator) ->
         if len(order) >= MAX_TRIALS:
             break
     return np.array(list(order), dtype=int)
-
-
-def _neighbours(rows: np.ndarray, k: int, tried: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """Up to NEIGHBOURS untried candidates within one lattice step and one angle step of candidate k."""
-    dist = np.hypot(rows[:, 0] - rows[k, 0], rows[:, 1] - rows[k, 1])
-    turn = np.abs((rows[:, 2] - rows[k, 2] + np.pi / 2) % np.pi - np.pi / 2)
-    near = np.flatnonzero((dist <= NEIGHBOUR_PX) & (turn <= NEIGHBOUR_RAD) & ~tried)
-    return rng.permutation(near)[:NEIGHBOURS]
 
 
 def viewpoint(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -155,30 +146,22 @@ def _render_one(job: tuple[int, int, str, str]) -> dict:
     world, spec, placement, frame, noisy, rng = _scene(index, seed, viewpoints)
     background, _ = world.render(None, placement, rng)
     record = {"index": index, "object_id": spec.object_id, "category": spec.category, "name": spec.name,
-              "viewpoints": viewpoints}  # fmt: skip
+              "viewpoints": viewpoints, "version": VERSION}  # fmt: skip
     try:
         obj = object_mask(frame.rgb, background.rgb)
         rows = candidates(obj, frame.depth, frame.intrinsics.fx, "pr2")
     except BadInputError as exc:
         return {**record, "skipped": str(exc)}
     positives, negatives = [], []
-    queue, tried, trials = deque(trial_order(rows, obj.mask, rng)), np.zeros(len(rows), bool), 0
-    while queue and trials < MAX_TRIALS:
-        k = int(queue.popleft())
-        if tried[k]:
-            continue
-        tried[k], trials = True, trials + 1
+    order = trial_order(rows, obj.mask, rng)
+    for k in order:
         grasp = _grasp_of(rows[k], frame.depth, frame.intrinsics, frame.camera_pose)
-        if grasp is None:
-            continue
-        success = world.trial(spec, placement, grasp)
-        bucket, cap = (positives, MAX_POSITIVES) if success else (negatives, MAX_NEGATIVES)
-        if len(bucket) < cap:
-            bucket.append(GraspRectangle.from_center(*rows[k]))
-        if len(positives) >= MAX_POSITIVES and len(negatives) >= MAX_NEGATIVES:
-            break
-        if success:
-            queue.extendleft(_neighbours(rows, k, tried, rng)[::-1])
+        if grasp is not None:
+            (positives if world.trial(spec, placement, grasp) else negatives).append(
+                GraspRectangle.from_center(*rows[k])
+            )
+    negatives = negatives[: max(MIN_NEGATIVES, len(positives))]
+    trials = len(order)
     if not positives:
         return {**record, "skipped": "no grasp trial succeeded"}
     root, n = Path(out), f"{index:04d}"
@@ -212,6 +195,10 @@ def generate(
         other = {r.get("viewpoints", "fixed") for r in done.values()} - {viewpoints}
         if other:
             raise BadInputError(f"{out} holds images with {other.pop()} viewpoints; resume it with the same setting")
+        older = {r.get("version", 3) for r in done.values()} - {VERSION}
+        if older:
+            raise BadInputError(f"{out} holds images labelled by dataset version {older.pop()} (this is {VERSION}); "
+                                "generate into a new directory")  # fmt: skip
         if progress:
             progress(len(done), total)
         jobs = [(i, seed, str(out), viewpoints) for i in range(total) if i not in done]
