@@ -59,6 +59,9 @@ def test_tiny_dataset_reads_back_as_cornell(tiny):
     for image, record in zip(index.images, manifest["images"], strict=True):
         assert image.object_id == record["object_id"] and image.background is not None
         assert len(cornell.read_rectangles(image.cpos).rectangles) == record["positives"] >= 1
+        assert len(cornell.read_rectangles(image.cneg).rectangles) == record["negatives"]
+        assert record["negatives"] <= max(gd.MIN_NEGATIVES, record["positives"])  # balanced, every success kept
+        assert record["positives"] + record["negatives"] <= record["trials"] <= gd.MAX_TRIALS
         points = cornell.read_pcd(image.pcd)
         valid = np.isfinite(points[..., 2])
         assert valid.mean() > 0.9 and 0.3 < np.nanmedian(points[..., 2]) < 1.0  # camera-frame depth, metres
