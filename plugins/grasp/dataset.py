@@ -161,7 +161,6 @@ def _render_one(job: tuple[int, int, str, str]) -> dict:
                 GraspRectangle.from_center(*rows[k])
             )
     negatives = negatives[: max(MIN_NEGATIVES, len(positives))]
-    trials = len(order)
     if not positives:
         return {**record, "skipped": "no grasp trial succeeded"}
     root, n = Path(out), f"{index:04d}"
@@ -172,7 +171,7 @@ def _render_one(job: tuple[int, int, str, str]) -> dict:
     atomic_write_bytes(
         root / f"pcd{n}r.png", encode_png(np.ascontiguousarray(frame.rgb[..., ::-1]))
     )  # last: marks done
-    return {**record, "positives": len(positives), "negatives": len(negatives), "trials": trials}
+    return {**record, "positives": len(positives), "negatives": len(negatives), "trials": len(order)}
 
 
 def generate(
