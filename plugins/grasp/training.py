@@ -6,7 +6,7 @@ networks are pre-trained and fine-tuned separately with the same recipe (sec. 2.
 as safetensors with a JSON card (config, data fingerprint, metrics, command).
 
 Training sees at most TRAIN_PER_LABEL rectangles of each label per image (a seeded random choice):
-this project's data labels the graspable regions densely (about 50 positives per image) for the
+this project's data labels the graspable regions densely (about 45 positives per image) for the
 rectangle metric, and full-batch L-BFGS cost grows with the cases, so the cap keeps training at the
 cost of a Cornell-sized set. Evaluation counts every labelled rectangle.
 """
