@@ -30,6 +30,30 @@ def test_background_subtraction_keeps_the_largest_blob_padded():
         object_mask(rgb, background[:10])
 
 
+def tilted_table(h: int = 480, w: int = 640) -> np.ndarray:
+    """Depth of a table plane n . X = 0.6 m seen by a pinhole camera looking down at it at an angle."""
+    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
+    n = np.array([0.1, 0.6, 0.8]) / np.linalg.norm([0.1, 0.6, 0.8])
+    return (0.6 / (n[0] * (u - w / 2) / F + n[1] * (v - h / 2) / F + n[2])).astype(np.float32)
+
+
+def test_without_a_background_the_object_is_what_stands_on_the_table_plane():
+    depth = tilted_table()
+    assert depth.max() - depth.min() > 0.2  # the table's near edge is 20 cm nearer than its far edge
+    depth[200:260, 250:400] -= 0.03  # a 3 cm tall object, 150 x 60 px
+    depth[50:54, 50:54] -= 0.03  # a speck
+    depth[300:340, 100:140] = np.nan  # missing returns are neither table nor object
+    depth[400:420, 500:560] = 0.0
+    rng = np.random.default_rng(0)
+    depth += rng.normal(0, 0.001, depth.shape).astype(np.float32)  # 1 mm noise
+    obj = object_mask(np.zeros((480, 640, 3), np.uint8), None, depth)
+    assert obj.mask.sum() == 150 * 60 and obj.box == (230, 180, 420, 280)
+    with pytest.raises(BadInputError, match="no object"):
+        object_mask(np.zeros((480, 640, 3), np.uint8), None, tilted_table())
+    with pytest.raises(BadInputError, match="too few valid depth"):
+        object_mask(np.zeros((480, 640, 3), np.uint8), None, np.full((480, 640), np.nan, np.float32))
+
+
 @pytest.mark.parametrize("gripper", sorted(GRIPPERS))
 def test_candidates_respect_the_gripper_and_cover_the_object(gripper):
     rgb, background, depth = scene()
@@ -54,3 +78,14 @@ def test_far_object_admits_no_wide_pr2_grasp_in_pixels():
     assert far[:, 3].max() < near[:, 3].max()
     with pytest.raises(BadInputError, match="gripper"):
         candidates(object_mask(rgb, background), depth, F, "octopus")
+
+
+def test_the_table_plane_finds_the_shipped_frames_object_without_its_background():
+    from dlrobo.frames import read_colour
+    from dlrobo_grasp.commands import SAMPLE, _read_depth
+
+    rgb, depth = read_colour(SAMPLE / "sample_rgb.png"), _read_depth(SAMPLE / "sample_depth.png")
+    by_plane = object_mask(rgb, None, depth).mask
+    by_background = object_mask(rgb, read_colour(SAMPLE / "sample_background.png"), depth).mask
+    overlap = (by_plane & by_background).sum() / (by_plane | by_background).sum()
+    assert overlap > 0.85  # what the 1 cm margin leaves out: the object's lowest centimetre

@@ -4,7 +4,10 @@ Candidates: opening-axis angles 15..180 deg by 15 deg, centres on a 10 px grid i
 padded bounding box, openings and jaw sizes 10..90 px by 10 with opening >= jaw, the opening within the
 gripper's limits in metres (converted with the depth at the centre), and at least half of the rectangle
 on the object. The object is found by background subtraction: pixels differing by more than 100 from
-the background image, largest blob, bounding box padded by 20 px.
+the background image, largest blob, bounding box padded by 20 px. Without a background image it is what
+stands on the table: the table plane is fitted to the depth image by RANSAC (a plane seen by a pinhole
+camera has an inverse depth linear in the pixel coordinates, so no intrinsics are needed), and the object
+is the largest blob of pixels more than 1 cm nearer to the camera than that plane.
 
 Coverage of each candidate is counted exactly on the mask rotated once per angle, with an integral
 image: an oriented rectangle becomes an axis-aligned box there.
@@ -26,6 +29,8 @@ STRIDE_PX = 10
 BACKGROUND_THRESHOLD = 100
 PADDING_PX = 20
 MIN_OBJECT_FRACTION = 0.5
+TABLE_INLIER_M = 0.005  # RANSAC: a pixel within 5 mm of the plane's depth lies on the table
+ABOVE_TABLE_M = 0.01  # without a background, object pixels are this much nearer than the table
 
 
 @dataclass(frozen=True)
@@ -35,15 +40,15 @@ class ObjectMask:
 
 
 def object_mask(rgb: np.ndarray, background: np.ndarray | None, depth_m: np.ndarray | None = None) -> ObjectMask:
-    """Background subtraction (or, without a background image, everything nearer than the median depth)."""
+    """Background subtraction, or without a background image what stands above the table plane."""
     h, w = rgb.shape[:2]
     if background is not None:
         if background.shape != rgb.shape:
             raise BadInputError(f"background {background.shape} does not match the image {rgb.shape}")
         diff = np.abs(rgb.astype(np.int32) - background.astype(np.int32)).sum(axis=2) > BACKGROUND_THRESHOLD
-    elif depth_m is not None and np.isfinite(depth_m).any():
+    elif depth_m is not None:
         valid = np.isfinite(depth_m) & (depth_m > 0)
-        diff = valid & (depth_m < np.median(depth_m[valid]) - 0.01)
+        diff = valid & (depth_m < table_depth(depth_m) - ABOVE_TABLE_M)
     else:
         raise BadInputError("need a background image or a depth image to find the object")
     count, labels, stats, _ = cv2.connectedComponentsWithStats(diff.astype(np.uint8), connectivity=8)
@@ -53,6 +58,29 @@ def object_mask(rgb: np.ndarray, background: np.ndarray | None, depth_m: np.ndar
     x, y, bw, bh = (int(v) for v in stats[biggest, :4])
     box = (max(0, x - PADDING_PX), max(0, y - PADDING_PX), min(w, x + bw + PADDING_PX), min(h, y + bh + PADDING_PX))
     return ObjectMask(labels == biggest, box)
+
+
+def table_depth(depth_m: np.ndarray, seed: int = 0) -> np.ndarray:
+    """(H, W) depth of the dominant plane (the table) at every pixel, fitted by RANSAC to the valid depth:
+    1 / z = a u + b v + c for a plane seen by a pinhole camera; the inlier band is 5 mm at the median depth."""
+    from sklearn.linear_model import LinearRegression, RANSACRegressor  # noqa: PLC0415
+
+    h, w = depth_m.shape
+    v, u = np.mgrid[0:h:4, 0:w:4]
+    z = depth_m[v, u]
+    ok = np.isfinite(z) & (z > 0)
+    if ok.sum() < 100:
+        raise BadInputError("too few valid depth pixels to find the table plane; give a background image")
+    uv = np.stack([u[ok], v[ok]], axis=1).astype(np.float64)
+    z_med = float(np.median(z[ok]))
+    ransac = RANSACRegressor(
+        LinearRegression(), residual_threshold=TABLE_INLIER_M / z_med**2, max_trials=200, random_state=seed
+    )
+    ransac.fit(uv, 1.0 / z[ok])
+    vv, uu = np.mgrid[0:h, 0:w]
+    inverse = ransac.predict(np.stack([uu.ravel(), vv.ravel()], axis=1).astype(np.float64)).reshape(h, w)
+    with np.errstate(divide="ignore"):
+        return np.where(inverse > 0, 1.0 / inverse, np.inf)
 
 
 def _rotation(angle_rad: float, centre: tuple[float, float]) -> np.ndarray:
