@@ -16,6 +16,7 @@ from typing import Annotated, Any
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 from typer.core import TyperGroup
 
@@ -49,7 +50,7 @@ class DlroboGroup(TyperGroup):
         except DlroboError as exc:
             if _debug_requested(ctx):
                 traceback.print_exc()
-            stderr.print(f"[bold red]error:[/] {exc}", markup=True)
+            stderr.print(f"[bold red]error:[/] {escape(str(exc))}", markup=True)
             raise typer.Exit(exc.exit_code) from None
         except KeyboardInterrupt:
             stderr.print("interrupted")
@@ -60,7 +61,8 @@ class DlroboGroup(TyperGroup):
             if getattr(exc, "exit_code", None) is not None and type(exc).__module__.startswith("typer"):
                 raise  # typer's own usage errors keep their formatting and exit code
             stderr.print(
-                f"[bold red]error:[/] {type(exc).__name__}: {exc} (run again with --debug for the traceback)",
+                f"[bold red]error:[/] {type(exc).__name__}: {escape(str(exc))}"
+                " (run again with --debug for the traceback)",
                 markup=True,
             )
             raise typer.Exit(1) from None
@@ -179,6 +181,6 @@ def main(argv: list[str] | None = None) -> None:
     try:
         app = make_app()
     except DlroboError as exc:  # e.g. two plugins with one name: nothing can be built
-        stderr.print(f"[bold red]error:[/] {exc}", markup=True)
+        stderr.print(f"[bold red]error:[/] {escape(str(exc))}", markup=True)
         raise SystemExit(exc.exit_code) from None
     app(args=argv, prog_name="dlrobo")

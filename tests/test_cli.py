@@ -1,6 +1,7 @@
 import json
 
 import pytest
+import typer
 from typer.testing import CliRunner
 
 from dlrobo import __version__
@@ -149,3 +150,28 @@ def test_duplicate_plugin_name_stops_the_console_script(monkeypatch, capsys):
     assert exit_info.value.code == 1
     err = capsys.readouterr().err
     assert "'dlrobo'" in err and "'other-pr2'" in err
+
+
+def test_error_messages_keep_their_brackets():
+    from dlrobo.errors import BadInputError
+
+    class Failing(EchoTask):
+        def cli(self):
+            app = typer.Typer(no_args_is_help=True)
+
+            @app.command("hello")
+            def hello() -> None:
+                raise BadInputError("unknown table [materal.x] (use [material.X], [knife.X])")
+
+            @app.command("crash")
+            def crash() -> None:
+                raise ValueError("index [3] out of range")
+
+            return app
+
+    registry = discover([task_ep("failing", Failing)], env={})
+    result = invoke(["failing", "hello"], registry)
+    assert result.exit_code == 2 and "(use [material.X], [knife.X])" in result.stderr
+    assert "[materal.x]" in result.stderr
+    result = invoke(["failing", "crash"], registry)
+    assert result.exit_code == 1 and "index [3] out of range" in result.stderr
