@@ -178,6 +178,9 @@ def command_line() -> str:
 
 def main(argv: list[str] | None = None) -> None:
     """Console-script entry point."""
+    # OpenCV prints its decoders' complaints (e.g. "IHDR chunk shall be first") on stderr; the CLI's own
+    # error line already says which file is unreadable. A user's setting wins.
+    os.environ.setdefault("OPENCV_LOG_LEVEL", "FATAL")
     try:
         app = make_app()
     except DlroboError as exc:  # e.g. two plugins with one name: nothing can be built

@@ -37,6 +37,38 @@ def atomic_write_json(path: str | os.PathLike[str], obj: Any) -> Path:
     return atomic_write_bytes(path, (json.dumps(obj, indent=2, sort_keys=False) + "\n").encode())
 
 
+JOB_MARKER = ".dlrobo-job"  # names the job (its manifest's format) that writes a directory
+
+
+def output_directory(path: str | os.PathLike[str], job: str, log: str = "records.jsonl") -> Path:
+    """The directory a resumable job writes into, `job` its manifest's format: created when missing, with a
+    marker naming the job. Refused with a clear error rather than written into: a file in its place, a
+    directory another job writes (its marker or manifest says so), and a non-empty directory that no run of
+    a job started (neither marker nor record `log`: its files are someone else's)."""
+    from dlrobo.errors import BadInputError  # noqa: PLC0415
+
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise BadInputError(f"{path} is a file; give a directory to write into")
+    marker, manifest = path / JOB_MARKER, path / "manifest.json"
+    owner = marker.read_text().strip() if marker.is_file() else None
+    if owner is None and manifest.is_file():
+        try:
+            owner = json.loads(manifest.read_text()).get("format")
+        except (ValueError, AttributeError, OSError):
+            owner = "an unreadable manifest"
+    if owner is not None and owner != job:
+        raise BadInputError(f"{path} holds {owner}, not {job}; choose a new or empty directory")
+    if owner is None and not (path / log).exists() and path.is_dir() and any(path.iterdir()):
+        raise BadInputError(
+            f"{path} is not empty and no run of this job started there; choose a new or empty directory"
+        )
+    path.mkdir(parents=True, exist_ok=True)
+    if not marker.is_file():
+        atomic_write_bytes(marker, f"{job}\n".encode())
+    return path
+
+
 def write_results(
     results: str | os.PathLike[str], stem: str, table: dict, markdown: str, png: bytes, json_out=None
 ) -> list[Path]:

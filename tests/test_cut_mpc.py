@@ -163,6 +163,8 @@ def test_cut_run_bad_input_is_one_clear_line(app, junk_model):
     assert result.exit_code == 2 and "unknown material" in result.stderr
     result = runner.invoke(app, ["cut", "run", "--model", str(junk_model)])
     assert result.exit_code == 2 and "corrupt" in result.stderr
+    result = runner.invoke(app, ["cut", "run", "--temperature", "5000", "--controller", "generic"])
+    assert result.exit_code == 2 and "outside the contact model's range" in result.stderr
 
 
 def test_cut_rates_writes_the_table_beside_the_thesis(app, tmp_path):

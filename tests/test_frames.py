@@ -55,3 +55,32 @@ def test_atomic_write_keeps_the_old_file_when_writing_fails(tmp_path, monkeypatc
         atomic_write_bytes(target, b"new")
     assert target.read_bytes() == b"old"
     assert [p.name for p in tmp_path.iterdir()] == ["model.json"]
+
+
+def test_a_jobs_output_directory_refuses_files_foreign_folders_and_other_jobs(tmp_path):
+    from dlrobo.files import JOB_MARKER, output_directory
+
+    fresh = output_directory(tmp_path / "new" / "data", "job-a")  # created, parents too, and marked
+    assert (fresh / JOB_MARKER).read_text() == "job-a\n"
+    assert output_directory(fresh, "job-a") == fresh  # the same job resumes
+    with pytest.raises(BadInputError, match="holds job-a, not job-b"):
+        output_directory(fresh, "job-b")
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(BadInputError, match="is a file"):
+        output_directory(tmp_path / "file", "job-a")
+    foreign = tmp_path / "photos"
+    foreign.mkdir()
+    (foreign / "holiday.jpg").write_bytes(b"\xff\xd8")
+    with pytest.raises(BadInputError, match="not empty"):
+        output_directory(foreign, "job-a")
+    assert not (foreign / JOB_MARKER).exists()
+    # a directory written before the marker existed: its record log or its manifest vouches for it
+    legacy = tmp_path / "legacy"
+    legacy.mkdir()
+    (legacy / "records.jsonl").write_text("")
+    output_directory(legacy, "job-a")
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "manifest.json").write_text('{"format": "job-b"}')
+    with pytest.raises(BadInputError, match="holds job-b"):
+        output_directory(other, "job-a")

@@ -89,3 +89,26 @@ def test_the_table_plane_finds_the_shipped_frames_object_without_its_background(
     by_background = object_mask(rgb, read_colour(SAMPLE / "sample_background.png"), depth).mask
     overlap = (by_plane & by_background).sum() / (by_plane | by_background).sum()
     assert overlap > 0.85  # what the 1 cm margin leaves out: the object's lowest centimetre
+
+
+def test_depth_files_are_read_in_their_units_and_implausible_ones_refused(tmp_path):
+    import cv2
+
+    from dlrobo_grasp.commands import _read_depth
+
+    mm = np.full((48, 64), 812, np.uint16)
+    mm[0, 0] = 0  # a missing return
+    cv2.imwrite(str(tmp_path / "mm.png"), mm)
+    cv2.imwrite(str(tmp_path / "m.tiff"), mm.astype(np.float32) / 1000.0)
+    for name in ("mm.png", "m.tiff"):
+        depth = _read_depth(tmp_path / name)
+        assert np.isnan(depth[0, 0]) and np.allclose(depth[1:], 0.812)
+    cv2.imwrite(str(tmp_path / "mm.tiff"), mm.astype(np.float32))  # millimetres where metres belong
+    with pytest.raises(BadInputError, match="millimetres in a float TIFF"):
+        _read_depth(tmp_path / "mm.tiff")
+    cv2.imwrite(str(tmp_path / "8bit.png"), (mm // 4).astype(np.uint8))
+    with pytest.raises(BadInputError, match="uint8"):
+        _read_depth(tmp_path / "8bit.png")
+    cv2.imwrite(str(tmp_path / "colour.png"), np.zeros((48, 64, 3), np.uint16))
+    with pytest.raises(BadInputError, match="single-channel"):
+        _read_depth(tmp_path / "colour.png")

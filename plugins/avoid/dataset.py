@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from dlrobo.errors import BadInputError
-from dlrobo.files import atomic_write_bytes, atomic_write_json
+from dlrobo.files import atomic_write_bytes, atomic_write_json, output_directory
 from dlrobo.frames import encode_png
 from dlrobo.records import RecordLog
 from dlrobo.workers import map_jobs
@@ -109,7 +109,7 @@ def generate(
     progress: Callable[[int, int], None] | None = None,
 ) -> dict:
     """Render the dataset into `out` (resuming what is there); returns the manifest."""
-    out = Path(out)
+    out = output_directory(out, FORMAT)
     classes = plan(preset)
     manifest_path = out / "manifest.json"
     if manifest_path.exists():

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from dlrobo.errors import BadInputError
-from dlrobo.files import atomic_write_bytes, atomic_write_json
+from dlrobo.files import atomic_write_bytes, atomic_write_json, output_directory
 from dlrobo.records import RecordLog
 from dlrobo.types import EndEffectorWrench
 from dlrobo.workers import map_jobs
@@ -159,7 +159,7 @@ def collect(
     total = total if cuts is None else cuts
     if total < 1:
         raise BadInputError("--cuts must be at least 1")
-    out = Path(out)
+    out = output_directory(out, FORMAT)
     mfile = str(materials_file) if materials_file is not None else None
     backend = _backend(robot, mfile)
     library = getattr(backend, "library", None)  # (materials, knives) of a cutting backend

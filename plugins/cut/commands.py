@@ -13,6 +13,7 @@ from dlrobo.errors import BadInputError
 from dlrobo.files import atomic_write_bytes, atomic_write_json
 
 console = Console(stderr=True)
+TEMPERATURE_RANGE_C = (-30.0, 90.0)  # food from the freezer to just off the boil: where `--temperature` is accepted
 
 
 def collect(out: Path, robot: str, cuts: int | None, preset: str, seed: int, workers: int, knife: str,
@@ -175,6 +176,9 @@ def run(robot: str, material: str, knife: str, temperature: float | None, contro
 
     if seconds <= 0 or iterations_per_sample < 1:
         raise BadInputError("--seconds must be positive and --iterations-per-sample at least 1")
+    if temperature is not None and not TEMPERATURE_RANGE_C[0] <= temperature <= TEMPERATURE_RANGE_C[1]:
+        low, high = TEMPERATURE_RANGE_C
+        raise BadInputError(f"--temperature {temperature} C is outside the contact model's range {low} to {high} C")
     if controller == "deepmpc":
         load_model(model)  # a missing or corrupt model is one clear error before anything starts
     backend = _cutting_backend(robot, materials)

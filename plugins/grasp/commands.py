@@ -48,20 +48,39 @@ def train(data: Path, out: Path, regulariser: str, iterations: int, also: list[P
     return path
 
 
+DEPTH_RANGE_M = (0.05, 20.0)  # a plausible median depth of an RGB-D frame (a Kinect sees 0.5-4.5 m)
+
+
 def _read_depth(path: Path) -> np.ndarray:
+    """Depth in metres (NaN where missing) of a 16-bit PNG in mm or a float TIFF in m; an 8-bit image, or
+    depths whose median is implausible for an RGB-D camera (e.g. millimetres in a float TIFF), is a clear error."""
     import cv2  # noqa: PLC0415
 
     if not path.is_file():
         raise BadInputError(f"depth image not found: {path}")
     raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if raw is None or raw.ndim != 2:
-        raise BadInputError(f"depth image must be a single-channel 16-bit PNG (mm) or float TIFF (m): {path}")
+    if raw is None or raw.ndim != 2 or raw.dtype not in (np.uint16, np.float32, np.float64):
+        got = "unreadable" if raw is None else f"{raw.dtype} with shape {raw.shape}"
+        raise BadInputError(
+            f"depth image must be a single-channel 16-bit PNG (mm) or float TIFF (m), got {got}: {path}"
+        )
     if raw.dtype == np.uint16:
         depth = raw.astype(np.float32) / 1000.0
         depth[raw == 0] = np.nan
-        return depth
-    depth = raw.astype(np.float32)
-    depth[~np.isfinite(depth) | (depth <= 0)] = np.nan
+        unit = "mm"
+    else:
+        depth = raw.astype(np.float32)
+        depth[~np.isfinite(depth) | (depth <= 0)] = np.nan
+        unit = "m"
+    finite = depth[np.isfinite(depth)]
+    if finite.size:
+        median = float(np.median(finite))
+        low, high = DEPTH_RANGE_M
+        if not low <= median <= high:
+            hint = " (millimetres in a float TIFF? it must hold metres)" if unit == "m" and median > high else ""
+            raise BadInputError(
+                f"implausible depth: median {median:.3g} m read as {unit}{hint}; expected {low}-{high} m: {path}"
+            )
     return depth
 
 

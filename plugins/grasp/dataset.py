@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from dlrobo.errors import BadInputError
-from dlrobo.files import atomic_write_bytes, atomic_write_json
+from dlrobo.files import atomic_write_bytes, atomic_write_json, output_directory
 from dlrobo.frames import encode_png
 from dlrobo.records import RecordLog
 from dlrobo.workers import map_jobs
@@ -186,9 +186,8 @@ def generate(
         raise BadInputError(f"unknown preset {preset!r}; choose from {', '.join(PRESETS)}")
     if viewpoints not in VIEWPOINTS:
         raise BadInputError(f"viewpoints must be one of {', '.join(VIEWPOINTS)}, got {viewpoints!r}")
-    out = Path(out)
+    out = output_directory(out, FORMAT)
     total = PRESETS[preset]
-    out.mkdir(parents=True, exist_ok=True)
     with RecordLog(out / "records.jsonl") as log:
         done = log.load(lambda r: "skipped" in r or (out / f"pcd{int(r['index']):04d}r.png").exists())
         other = {r.get("viewpoints", "fixed") for r in done.values()} - {viewpoints}
