@@ -8,7 +8,7 @@ import pytest
 
 from dlrobo.types import CameraIntrinsics, Pose, RGBDFrame
 from dlrobo_grasp.rectangles import GraspRectangle
-from dlrobo_grasp.robot import grasp_command, table_height, wilson_interval
+from dlrobo_grasp.robot import SETTINGS, grasp_command, preselect_setting, table_height, top_down_grasp, wilson_interval
 
 K = CameraIntrinsics.from_fov(640, 480, np.deg2rad(57.0))
 LOOK_DOWN = np.array([np.cos(np.pi / 4), 0.0, np.sin(np.pi / 4), 0.0])  # optical axis (x) turned to -z
@@ -23,14 +23,17 @@ def top_view(box_top: float | None):
 
 
 def test_a_rectangle_becomes_a_top_down_grasp_in_the_robot_frame():
-    frame = top_view(0.79)
+    frame = top_view(0.85)  # a box 10 cm tall
     assert table_height(top_view(None)) == pytest.approx(0.75)
     rect = GraspRectangle.from_center(319.5, 239.5, 0.0, 60, 20)  # opening axis along the image rows
     command = grasp_command(rect, frame, 0.75)
     x, y, z = command.pose.position
     assert (x, y) == pytest.approx((0.7, 0.0), abs=2e-3)
-    assert z == pytest.approx(0.79 - 0.02)  # 2 cm below the highest point of the central third
-    assert command.opening_m == pytest.approx(60 * 0.71 / K.fx, rel=1e-6)  # pixels to metres at that depth
+    assert z == pytest.approx(0.85 - 0.04)  # sec. 2.8: 4 cm past the highest point of the central third
+    assert command.opening_m == pytest.approx(0.08)  # the gripper fully open, whatever the rectangle's opening
+    assert grasp_command(rect, frame, 0.75, "baxter-thin").opening_m == pytest.approx(0.04)
+    labelled = top_down_grasp([319.5, 239.5, 0.0, 60, 20], frame.depth, frame.to_world, 0.75)  # the labels' rule
+    assert labelled[2] == pytest.approx(0.85 - 0.02) and labelled[4] == pytest.approx(60 * 0.65 / K.fx, rel=1e-6)
     assert abs(np.sin(command.pose.yaw - (-np.pi / 2))) < 1e-9  # image right is world -y here
     assert np.allclose(command.approach, [0, 0, -1])
     low = grasp_command(rect, top_view(0.752), 0.75)  # a flat object: the fingertips stay 4 mm above the table
@@ -79,6 +82,9 @@ def test_the_gripper_setting_decides_whether_a_thin_object_is_held():
         assert outcome.held and outcome.sent.opening_m == pytest.approx(0.04)  # the thin one opens 4 cm
         baxter.reset(object_id=None)
         assert not baxter.grasp(command).held  # nothing on the table, nothing held
+        background = baxter.capture_rgbd()  # the experimenter pre-selects the thin setting for the marker
+        setting = preselect_setting(baxter, marker, background, table_height(background), SETTINGS["baxter"], 0)
+        assert setting == "baxter-thin"
         with pytest.raises(Exception, match="gripper setting"):
             baxter.reset(object_id=marker, gripper="huge")
 

@@ -4,11 +4,16 @@ The protocol of sec. 2.8: the robot first takes a frame of the empty table as th
 (its depth also gives the table's height); then, trial after trial, one object is placed at a random
 position and orientation inside a 25 cm x 25 cm square, the robot takes one RGB-D frame, the two-stage
 detector picks the best rectangle, and the rectangle becomes a grasp (the point, a top-down approach,
-the rotation of the opening axis, the opening) that the robot executes: close, lift 30 cm, hold 1 s,
-success when the object is still held. Baxter's two gripper settings are searched separately (Fig.
-2.10) and the better-scoring detection is executed with its setting, standing in for the thesis's
-choice of a setting per object. Objects come from another draw of the procedural library than the
-training data, so they are new to the detector, as the thesis's were.
+the rotation of the opening axis) that the robot executes as sec. 2.8 describes: the gripper, opened
+to its setting's full width, goes to a pre-grasp 10 cm above the grasp point and is driven 14 cm
+forwards, so that its fingertips end 4 cm past the grasp point (never lower than 4 mm above the table);
+then it closes, lifts 30 cm and holds 1 s, success when the object is still held. (The dataset's
+labelling trials instead open the jaws to the rectangle's opening and stop 2 cm below the grasp point:
+a rectangle's short edges are where the plates go down, as in Cornell's labels.) On Baxter, as in the thesis,
+one of its two gripper settings is pre-selected per object and the search constrained to it (Fig.
+2.10); the experimenter's choice is simulated as the setting under which more of the hand-chosen grasps
+below hold with the object at the square's centre. Objects come from another draw of
+the procedural library than the training data, so they are new to the detector, as the thesis's were.
 
 As in the thesis, a trial counts only placements with at least one viable grasp ("objects were always
 placed in configurations in which at least one viable grasp was visible and accessible"): before the
@@ -29,6 +34,7 @@ import numpy as np
 from dlrobo.errors import BadInputError
 from dlrobo.types import GraspCommand, Pose, RGBDFrame
 from dlrobo_grasp.rectangles import GraspRectangle
+from dlrobo_grasp.search import GRIPPERS
 
 SQUARE_M = 0.25  # objects are placed inside this square around the workspace centre
 PLACEMENT_TRIES = 5  # placements drawn for a trial until one has a viable grasp
@@ -37,12 +43,14 @@ TOP_DOWN = np.array([0.0, 0.0, -1.0])
 SETTINGS = {"pr2": ("pr2",), "baxter": ("baxter-wide", "baxter-thin")}  # search spaces a robot tries
 BACKEND_SETTING = {"pr2": None, "baxter-wide": "wide", "baxter-thin": "thin"}  # the robot's gripper setting
 THESIS_SUCCESS = {"pr2": 0.89, "baxter": 0.84}  # Tables 2.4 and 2.5, 100 trials each
+LABEL_DEPTH_M = 0.02  # the labelling trials' fingertips: this far below the grasp point
+ROBOT_DEPTH_M = 0.14 - 0.10  # sec. 2.8: driven 14 cm forwards from a pre-grasp 10 cm back
 
 
-def top_down_grasp(row, depth: np.ndarray, to_world: Callable, table_z: float = 0.0):
+def top_down_grasp(row, depth: np.ndarray, to_world: Callable, table_z: float = 0.0, below_m: float = LABEL_DEPTH_M):
     """(x, y, fingertip z, yaw of the opening axis, opening), metres and radians, of the top-down grasp a
     rectangle (cx, cy, angle, opening, jaw in pixels) stands for: its centre, its opening axis on the
-    object's surface, and the fingertips 2 cm below the highest point of the rectangle's central third
+    object's surface, and the fingertips `below_m` below the highest point of the rectangle's central third
     (sec. 2.3's grasp point), but at least 4 mm above the table. None where the depth is missing."""
     cx, cy, angle, opening, jaw = (float(v) for v in row)
     axis = np.array([np.cos(angle), np.sin(angle)])
@@ -68,20 +76,23 @@ def top_down_grasp(row, depth: np.ndarray, to_world: Callable, table_z: float = 
     return (
         float(centre[0]),
         float(centre[1]),
-        max(table_z + 0.004, top - 0.02),
+        max(table_z + 0.004, top - below_m),
         float(np.arctan2(d[1], d[0])),
         float(np.hypot(d[0], d[1])),
     )
 
 
-def grasp_command(rect: GraspRectangle, frame: RGBDFrame, table_z: float) -> GraspCommand | None:
-    """The GraspCommand (robot base frame) of a detected rectangle in `frame`, or None without depth."""
+def grasp_command(rect: GraspRectangle, frame: RGBDFrame, table_z: float, setting: str = "pr2") -> GraspCommand | None:
+    """The GraspCommand (robot base frame) that executes a detected rectangle in `frame` as sec. 2.8 does
+    (module docstring): the gripper `setting` fully open, the fingertips ROBOT_DEPTH_M past the grasp point.
+    None without depth."""
     cx, cy = rect.center
-    grasp = top_down_grasp([cx, cy, rect.angle, rect.opening, rect.jaw], frame.depth, frame.to_world, table_z)
+    row = [cx, cy, rect.angle, rect.opening, rect.jaw]
+    grasp = top_down_grasp(row, frame.depth, frame.to_world, table_z, below_m=ROBOT_DEPTH_M)
     if grasp is None:
         return None
-    x, y, z, yaw, opening = grasp
-    return GraspCommand(Pose.from_yaw([x, y, z], yaw), TOP_DOWN, opening)
+    x, y, z, yaw, _ = grasp
+    return GraspCommand(Pose.from_yaw([x, y, z], yaw), TOP_DOWN, GRIPPERS[setting][1])
 
 
 def table_height(background: RGBDFrame) -> float:
@@ -124,42 +135,47 @@ def run_trials(robot, pair, robot_name: str, trials: int, objects: int, seed: in
     table_z = table_height(background)
     done: list[Trial] = []
     frames: list = []
+    preselected: dict[int, str] = {}
     for number in range(trials):
         obj = chosen[number % len(chosen)]
         record = {"number": number, "object_id": obj["object_id"], "category": obj["category"], "name": obj["name"]}
+        if obj["object_id"] not in preselected:
+            preselected[obj["object_id"]] = preselect_setting(robot, obj["object_id"], background, table_z,
+                                                              settings_of(robot_name), seed)  # fmt: skip
+        setting = preselected[obj["object_id"]]
+        seen = 0  # placements where the object was segmented and some candidate fits a gripper setting
         for attempt in range(PLACEMENT_TRIES):
             x, y = rng.uniform(-SQUARE_M / 2, SQUARE_M / 2, 2)
             yaw, noise = float(rng.uniform(0, 2 * np.pi)), (seed * 100_003 + number) * 8 + attempt
             scene = {"object_id": obj["object_id"], "x": float(x), "y": float(y), "yaw": yaw, "seed": noise}
             robot.reset(**scene)
             frame = robot.capture_rgbd()
-            mask, searched = _candidates(frame, background, robot_name)
+            mask, searched = _candidates(frame, background, (setting,))
+            seen += bool(searched)
             if _viable(robot, frame, mask, searched, table_z, scene, rng):
                 break
         else:
             trial = Trial(**record, setting="", probability=0.0, held=False, rectangle=None, note="not graspable")
             done.append(trial)
-            log(f"trial {number + 1}/{trials}: {obj['name']} ({obj['category']}) not graspable anywhere we put it")
+            why = (
+                "no viable grasp"
+                if seen == PLACEMENT_TRIES
+                else f"no candidate in {PLACEMENT_TRIES - seen} of the frames"
+            )
+            log(f"trial {number + 1}/{trials}: {obj['name']} ({obj['category']}) not graspable in "
+                f"{PLACEMENT_TRIES} placements ({why})")  # fmt: skip
             continue
-        focal_px = frame.intrinsics.fx
-        best = None
-        for setting, rows in searched.items():
-            det = detect_two_stage(pair.small, pair.large, pair.scaler, frame.rgb, frame.depth, rows, focal_px)
-            if best is None or det.probability > best[1].probability:
-                best = (setting, det)
-        if best is None:
-            trial = Trial(**record, setting="", probability=0.0, held=False, rectangle=None, note="no candidate")
+        rows = searched[setting]  # a viable placement has candidates
+        det = detect_two_stage(pair.small, pair.large, pair.scaler, frame.rgb, frame.depth, rows, frame.intrinsics.fx)
+        command = grasp_command(det.rectangle, frame, table_z, setting)
+        if command is None:
+            outcome_held, note = False, "no depth at the detected grasp"
         else:
-            setting, det = best
-            command = grasp_command(det.rectangle, frame, table_z)
-            if command is None:
-                outcome_held, note = False, "no depth at the detected grasp"
-            else:
-                if BACKEND_SETTING.get(setting) is not None:
-                    robot.reset(**scene, gripper=BACKEND_SETTING[setting])
-                outcome_held, note = robot.grasp(command).held, ""
-            trial = Trial(**record, setting=setting, probability=det.probability, held=outcome_held,
-                          rectangle=det.rectangle.corners.round(2).tolist(), note=note)  # fmt: skip
+            if BACKEND_SETTING.get(setting) is not None:
+                robot.reset(**scene, gripper=BACKEND_SETTING[setting])
+            outcome_held, note = robot.grasp(command).held, ""
+        trial = Trial(**record, setting=setting, probability=det.probability, held=outcome_held,
+                      rectangle=det.rectangle.corners.round(2).tolist(), note=note)  # fmt: skip
         done.append(trial)
         if len(frames) < keep_frames:
             frames.append((frame.rgb, trial))
@@ -174,7 +190,25 @@ def settings_of(robot_name: str) -> tuple[str, ...]:
     return SETTINGS.get(robot_name, ("pr2",))
 
 
-def _candidates(frame: RGBDFrame, background: RGBDFrame, robot_name: str) -> tuple[np.ndarray | None, dict]:
+def preselect_setting(robot, object_id: int, background: RGBDFrame, table_z: float, settings: tuple[str, ...],
+                      seed: int) -> str:  # fmt: skip
+    """The gripper setting the experimenter pre-selects for an object (sec. 2.8, Baxter): with the object at
+    the square's centre, the setting under which more of VIABILITY_GRASPS hand-chosen grasps hold (a tie: the
+    first setting)."""
+    if len(settings) == 1:
+        return settings[0]
+    scene = {"object_id": object_id, "x": 0.0, "y": 0.0, "yaw": 0.0, "seed": seed}
+    robot.reset(**scene)
+    frame = robot.capture_rgbd()
+    mask, searched = _candidates(frame, background, settings)
+    holds = {}
+    for setting, rows in searched.items():
+        rng = np.random.default_rng([seed, 29, object_id])
+        holds[setting] = sum(_hand_chosen(robot, frame, mask, setting, rows, table_z, scene, rng))
+    return max(settings, key=lambda s: holds.get(s, -1))
+
+
+def _candidates(frame: RGBDFrame, background: RGBDFrame, settings: tuple[str, ...]) -> tuple[np.ndarray | None, dict]:
     """(the object's mask, the candidate rows of each gripper setting that has any); (None, {}) without an
     object."""
     from dlrobo_grasp.search import candidates, object_mask  # noqa: PLC0415
@@ -184,7 +218,7 @@ def _candidates(frame: RGBDFrame, background: RGBDFrame, robot_name: str) -> tup
     except BadInputError:
         return None, {}
     found = {}
-    for setting in settings_of(robot_name):
+    for setting in settings:
         try:
             found[setting] = candidates(obj, frame.depth, frame.intrinsics.fx, setting)
         except BadInputError:
@@ -192,19 +226,23 @@ def _candidates(frame: RGBDFrame, background: RGBDFrame, robot_name: str) -> tup
     return obj.mask, found
 
 
-def _viable(robot, frame: RGBDFrame, mask, searched: dict, table_z: float, scene: dict,
-            rng: np.random.Generator) -> bool:  # fmt: skip
-    """Whether some hand-chosen grasp of this placement holds (each grasp a fresh try of the same scene)."""
+def _hand_chosen(robot, frame: RGBDFrame, mask, setting: str, rows: np.ndarray, table_z: float, scene: dict,
+                 rng: np.random.Generator):  # fmt: skip
+    """Whether each of up to VIABILITY_GRASPS hand-chosen grasps of one gripper setting holds (lazily, each a
+    fresh try of the same scene)."""
     from dlrobo_grasp.dataset import trial_order  # noqa: PLC0415
 
-    for setting, rows in searched.items():
-        if BACKEND_SETTING.get(setting) is not None:
-            robot.reset(**scene, gripper=BACKEND_SETTING[setting])
-        for k in trial_order(rows, mask, rng)[:VIABILITY_GRASPS]:
-            command = grasp_command(GraspRectangle.from_center(*rows[k]), frame, table_z)
-            if command is not None and robot.grasp(command).held:
-                return True
-    return False
+    if BACKEND_SETTING.get(setting) is not None:
+        robot.reset(**scene, gripper=BACKEND_SETTING[setting])
+    for k in trial_order(rows, mask, rng)[:VIABILITY_GRASPS]:
+        command = grasp_command(GraspRectangle.from_center(*rows[k]), frame, table_z, setting)
+        yield command is not None and robot.grasp(command).held
+
+
+def _viable(robot, frame: RGBDFrame, mask, searched: dict, table_z: float, scene: dict,
+            rng: np.random.Generator) -> bool:  # fmt: skip
+    """Whether some hand-chosen grasp of this placement holds."""
+    return any(any(_hand_chosen(robot, frame, mask, s, rows, table_z, scene, rng)) for s, rows in searched.items())
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
