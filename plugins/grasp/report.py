@@ -204,6 +204,14 @@ def _robot_md(result: dict) -> str:
         *(f"| {c} | {v['trials']} | {v['success']:.2f} |" for c, v in result["by_category"].items()),
         "",
         "Gripper settings used: " + ", ".join(f"{s} {n}" for s, n in result["settings"].items()) + ".",
+        *(
+            [
+                "One setting is pre-selected per object, as in the thesis: the one under which more of the",
+                "hand-chosen grasps hold with the object at the square's centre.",
+            ]  # fmt: skip
+            if len(result["settings"]) > 1
+            else []
+        ),
         "",
     ]
     return "\n".join(lines)
