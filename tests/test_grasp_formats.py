@@ -144,3 +144,15 @@ def test_depth_image_is_z_for_camera_frame_files_and_range_for_cornell_files(tmp
     assert cornell.depth_image(theirs)[10, 20] == pytest.approx(
         np.linalg.norm([1.924064, -0.647111, -0.1194176]), rel=1e-5
     )
+
+
+def test_a_directory_without_usable_cases_says_what_it_read(tmp_path):
+    from dlrobo_grasp.training import load_cases
+
+    points = np.full((cornell.HEIGHT, cornell.WIDTH, 3), np.nan, np.float32)
+    points[100:300, 200:400] = (0.0, 0.0, 0.7)
+    write_fixture(tmp_path, 100, points, [GraspRectangle.from_center(300, 200, 0.4, 60, 20)], [], object_id=1)
+    write_fixture(tmp_path, 101, points, [], [], object_id=2, nan_rectangles=1)
+    (tmp_path / "01" / "pcd0101.txt").write_text("not a point cloud")  # one image unreadable
+    with pytest.raises(BadInputError, match=r"read 1 positive and 0 negative from 1 of 2 images \(1 unreadable"):
+        load_cases(cornell.scan(tmp_path))

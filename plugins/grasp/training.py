@@ -73,7 +73,7 @@ def read_image(image: cornell.CornellImage):
 def load_cases(index: cornell.CornellIndex, images: list[int] | None = None) -> Cases:
     chosen = range(len(index.images)) if images is None else images
     vals, masks, psis, labels, owners = [], [], [], [], []
-    skipped_nan = skipped_images = 0
+    skipped_nan = skipped_images = featureless = 0
     for k in chosen:
         image = index.images[k]
         try:
@@ -93,11 +93,18 @@ def load_cases(index: cornell.CornellIndex, images: list[int] | None = None) -> 
                 try:
                     f = rectangle_features(rgb, depth, r, FOCAL_PX, frame)
                 except BadInputError:
+                    featureless += 1
                     continue
                 vals.append(f.values), masks.append(f.mask), psis.append(f.scaling())
                 labels.append(label), owners.append(k)
     if not labels or len(set(labels)) < 2:
-        raise BadInputError("training needs both positive and negative rectangles")
+        positives = sum(labels)
+        raise BadInputError(
+            f"training needs both positive and negative rectangles; read {positives} positive and "
+            f"{len(labels) - positives} negative from {len(chosen) - skipped_images} of {len(chosen)} images "
+            f"({skipped_images} unreadable: a corrupt image, point cloud or rectangle file; {skipped_nan} "
+            f"rectangles with NaN corners and {featureless} without features skipped)"
+        )
     return Cases(
         np.stack(vals), np.stack(masks), np.stack(psis), np.array(labels), np.array(owners), skipped_nan, skipped_images
     )
