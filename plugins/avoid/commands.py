@@ -79,10 +79,16 @@ def train_models(data: Path, out: Path, chip_for: ChipFor) -> Bundle:
     with progress_bar() as update:
         frames = load_frames(Path(data), progress=update)
         bundle = train_bundle(frames, chip_for(max(CARDINALITIES)), progress=update)
+    _say_skipped(frames)
     card = {"command": command_line(), "dataset": _dataset_meta(Path(data)), "skipped_images": frames.skipped}
     path = bundle.save(Path(out), card)
     console.print(f"wrote {path} (+ .json card); BP tuned: {bundle.tuned}")
     return bundle
+
+
+def _say_skipped(frames: Frames) -> None:
+    if frames.skipped:
+        console.print(f"skipped {frames.skipped} images (missing or corrupt image or label files)")
 
 
 def _dataset_meta(root: Path) -> dict:
@@ -97,6 +103,7 @@ def evaluate_models(data: Path, models: Path | None, out: Path, json_out: Path |
         frames = _frames(Path(data), workers, update)
         bundle = Bundle.load(models) if models else train_bundle(frames, chip_for(max(CARDINALITIES)), update)
         ev = evaluate(frames, bundle, chip_for, progress=update)
+    _say_skipped(frames)
     meta = {
         "command": command_line(),
         "dataset": _dataset_meta(Path(data)),
