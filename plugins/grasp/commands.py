@@ -277,7 +277,7 @@ def run_robot(robot, robot_name: str, model: Path, trials: int, objects: int, se
     thesis = result["thesis_success"]
     console.print(
         f"{robot_name}: {sum(t.held for t in done)} of {result['trials']} grasps held ({result['success']:.0%}, 95% "
-        f"{low:.0%}-{high:.0%}; {result['not_graspable']} trials not graspable)"
-        + (f"; thesis {thesis:.0%} on the real robot" if thesis else "")
+        f"{low:.0%}-{high:.0%}; {result['not_graspable']} trial{'' if result['not_graspable'] == 1 else 's'} "
+        "not graspable)" + (f"; thesis {thesis:.0%} on the real robot" if thesis else "")
     )
     return result
