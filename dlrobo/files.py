@@ -8,6 +8,8 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from dlrobo.errors import BadInputError
+
 
 def _umask() -> int:
     mask = os.umask(0)
@@ -45,8 +47,6 @@ def output_directory(path: str | os.PathLike[str], job: str, log: str = "records
     marker naming the job. Refused with a clear error rather than written into: a file in its place, a
     directory another job writes (its marker or manifest says so), and a non-empty directory that no run of
     a job started (neither marker nor record `log`: its files are someone else's)."""
-    from dlrobo.errors import BadInputError  # noqa: PLC0415
-
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise BadInputError(f"{path} is a file; give a directory to write into")

@@ -208,7 +208,7 @@ def _robot_md(result: dict) -> str:
             [
                 "One setting is pre-selected per object, as in the thesis: the one under which more of the",
                 "hand-chosen grasps hold with the object at the square's centre.",
-            ]  # fmt: skip
+            ]
             if len(result["settings"]) > 1
             else []
         ),

@@ -9,11 +9,11 @@ to its setting's full width, goes to a pre-grasp 10 cm above the grasp point and
 forwards, so that its fingertips end 4 cm past the grasp point (never lower than 4 mm above the table);
 then it closes, lifts 30 cm and holds 1 s, success when the object is still held. (The dataset's
 labelling trials instead open the jaws to the rectangle's opening and stop 2 cm below the grasp point:
-a rectangle's short edges are where the plates go down, as in Cornell's labels.) On Baxter, as in the thesis,
-one of its two gripper settings is pre-selected per object and the search constrained to it (Fig.
-2.10); the experimenter's choice is simulated as the setting under which more of the hand-chosen grasps
-below hold with the object at the square's centre. Objects come from another draw of
-the procedural library than the training data, so they are new to the detector, as the thesis's were.
+a rectangle's short edges are where the plates go down, as in Cornell's labels.) On Baxter, as in the
+thesis, one of its two gripper settings is pre-selected per object and the search constrained to it
+(Fig. 2.10); the experimenter's choice is simulated as the setting under which more of the hand-chosen
+grasps below hold with the object at the square's centre. Objects come from another draw of the
+procedural library than the training data, so they are new to the detector, as the thesis's were.
 
 As in the thesis, a trial counts only placements with at least one viable grasp ("objects were always
 placed in configurations in which at least one viable grasp was visible and accessible"): before the
