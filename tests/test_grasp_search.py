@@ -112,3 +112,18 @@ def test_depth_files_are_read_in_their_units_and_implausible_ones_refused(tmp_pa
     cv2.imwrite(str(tmp_path / "colour.png"), np.zeros((48, 64, 3), np.uint16))
     with pytest.raises(BadInputError, match="single-channel"):
         _read_depth(tmp_path / "colour.png")
+
+
+def test_an_object_of_the_tables_colour_is_found_by_the_backgrounds_depth():
+    rgb = np.full((480, 640, 3), 200, np.uint8)  # a white object on a white table
+    background_depth = np.full((480, 640), 0.8, np.float32)
+    depth = background_depth.copy()
+    depth[200:260, 250:400] = 0.77  # 3 cm nearer
+    depth[10:14, 10:14] = np.nan  # a missing return is not an object
+    with pytest.raises(BadInputError, match="no object found"):
+        object_mask(rgb, rgb.copy(), depth)
+    found = object_mask(rgb, rgb.copy(), depth, background_depth)
+    assert found.mask.sum() == 60 * 150 and found.mask[230, 300]
+    depth[200:260, 250:400] = 0.795  # 5 mm is sensor noise, not an object
+    with pytest.raises(BadInputError, match="no object found"):
+        object_mask(rgb, rgb.copy(), depth, background_depth)

@@ -214,7 +214,7 @@ def _candidates(frame: RGBDFrame, background: RGBDFrame, settings: tuple[str, ..
     from dlrobo_grasp.search import candidates, object_mask  # noqa: PLC0415
 
     try:
-        obj = object_mask(frame.rgb, background.rgb, frame.depth)
+        obj = object_mask(frame.rgb, background.rgb, frame.depth, background.depth)
     except BadInputError:
         return None, {}
     found = {}

@@ -39,13 +39,23 @@ class ObjectMask:
     box: tuple[int, int, int, int]  # x0, y0, x1, y1 (exclusive), padded and clipped to the image
 
 
-def object_mask(rgb: np.ndarray, background: np.ndarray | None, depth_m: np.ndarray | None = None) -> ObjectMask:
-    """Background subtraction, or without a background image what stands above the table plane."""
+def object_mask(
+    rgb: np.ndarray, background: np.ndarray | None, depth_m: np.ndarray | None = None,
+    background_depth_m: np.ndarray | None = None,
+) -> ObjectMask:  # fmt: skip
+    """Background subtraction, or without a background image what stands above the table plane. With the
+    background's depth too (a robot's empty-table frame), a pixel also belongs to the object where it is
+    more than ABOVE_TABLE_M nearer than the background, so an object the table's colour is still found."""
     h, w = rgb.shape[:2]
     if background is not None:
         if background.shape != rgb.shape:
             raise BadInputError(f"background {background.shape} does not match the image {rgb.shape}")
         diff = np.abs(rgb.astype(np.int32) - background.astype(np.int32)).sum(axis=2) > BACKGROUND_THRESHOLD
+        if depth_m is not None and background_depth_m is not None:
+            if background_depth_m.shape != depth_m.shape:
+                raise BadInputError(f"background depth {background_depth_m.shape} does not match {depth_m.shape}")
+            with np.errstate(invalid="ignore"):
+                diff |= depth_m < background_depth_m - ABOVE_TABLE_M  # NaN on either side: False
     elif depth_m is not None:
         valid = np.isfinite(depth_m) & (depth_m > 0)
         diff = valid & (depth_m < table_depth(depth_m) - ABOVE_TABLE_M)
