@@ -3,7 +3,8 @@
 Candidates sharing an angle and a lattice step (dlrobo_grasp.features) share one rotated, rescaled
 lattice image; those that also share a centre share one 24x24 window (they differ only in their jaw
 band). Each lattice is the block of points its windows cover; all blocks of a frame are sampled by one
-cv2.remap call and turned into planes (masks, whitening sums, normals) by a numba kernel.
+cv2.remap call, and a numba kernel turns the samples of each window into its planes (masks, whitening
+sums, normals) as the products need them.
 
 The first layer is linear in the window's pixels once the per-patch quantities are factored out, so
 for window w and unit j, with W' = W1 / (channel deviation) and K = W' * (feature
@@ -22,7 +23,7 @@ per-frame depth offset that keeps float32 sums exact.
 from __future__ import annotations
 
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numba
 import numpy as np
@@ -41,6 +42,7 @@ from dlrobo_grasp.network import GraspNetwork
 
 HALF = PATCH // 2
 AREA = PATCH * PATCH
+OUTPUT_MULTIPLE = 16  # products run at up to twice the rate with a multiple of this many output columns
 
 
 #: the planes sampled on a lattice for each first-layer term; each term's kernel also carries plain row sums
@@ -71,7 +73,8 @@ def _kernels(net: GraspNetwork, scaler) -> dict[str, torch.Tensor]:
             ones[plane, ..., col] = 1.0
         kern = torch.cat([kern, ones], dim=-1)
         i, r, c, n = kern.shape
-        out[name] = kern.permute(1, 2, 0, 3).reshape(r, c * i, n).contiguous()  # rows of the lhs: (c, plane)
+        kern = torch.cat([kern, torch.zeros(i, r, c, -n % OUTPUT_MULTIPLE)], dim=-1)  # zero columns: faster products
+        out[name] = kern.permute(1, 2, 0, 3).reshape(r, c * i, -1).contiguous()  # rows of the lhs: (c, plane)
     return out
 
 
@@ -81,13 +84,17 @@ DIRECT_MAX = 256  # at most this many candidates are scored by `_masked_sums`, i
 
 @dataclass
 class Windows:
-    """Every 24x24 lattice window a frame's candidates use, all its lattices side by side: the planes
-    of every (angle, lattice step) flattened into one table, each window an origin and a row stride in
-    it, so that the whole frame goes through a few large gathers and matrix products."""
+    """Every 24x24 lattice window a frame's candidates use: the lattice blocks of every (angle, lattice
+    step), sampled with a one-point border (for the normals) into one list of points, and each window an
+    origin and a row stride in it. `gather` turns windows into planes (masks, whitening sums, normals)
+    straight from those samples, so that the whole frame goes through a few large matrix products."""
 
-    planes: dict[str, torch.Tensor]  # per term, (N, its planes): the planes above (depth offset by d0)
-    origin: np.ndarray  # (Kw,) flat index of each window's top-left pixel
-    stride: np.ndarray  # (Kw,) the row length of its lattice
+    yuv: np.ndarray  # (N, 3) float32: the bordered lattice blocks' colour samples, block after block
+    depth: np.ndarray  # (N,) float32: their depth samples (mm)
+    d0: np.float32  # the frame's depth offset
+    origin: np.ndarray  # (Kw,) flat index of each window's top-left (inner) point
+    stride: np.ndarray  # (Kw,) the row length of its bordered block
+    scale: np.ndarray  # (Kw,) float32, mm per lattice pixel per mm of depth (for the normals)
     step_of: np.ndarray  # (Kw,) its lattice step (windows are sorted by it)
     window_of: np.ndarray  # (K,) each candidate's window, in the order of the rows
     y0: np.ndarray  # (K,) its band rows y0 .. y0 + h
@@ -95,20 +102,16 @@ class Windows:
 
     def gather(self, windows: slice) -> dict[str, torch.Tensor]:
         """Per term, the windows `windows` as (n, 24 rows, 24 cols * its planes)."""
-        r = np.arange(PATCH)
-        origin, stride = self.origin[windows], self.stride[windows]
-        flat = origin[:, None, None] + r[None, :, None] * stride[:, None, None] + r[None, None, :]
-        index = torch.from_numpy(flat.reshape(-1))
-        return {
-            name: table.index_select(0, index).reshape(len(origin), PATCH, PATCH * table.shape[1])
-            for name, table in self.planes.items()
-        }
+        o, st, sc = self.origin[windows], self.stride[windows], self.scale[windows]
+        d, valid, colour, normal, d2 = _window_planes(self.yuv, self.depth, o, st, sc, self.d0)
+        planes = {"depth": d, "depth_mask": valid, "colour": colour, "normals": normal, "depth_sq": d2}
+        return {name: torch.from_numpy(a.reshape(len(o), PATCH, -1)) for name, a in planes.items()}
 
     def subset(self, keep: np.ndarray) -> Windows:
         """The candidates `keep` (indices into the rows), in that order, with only the windows they use."""
         used, window_of = np.unique(self.window_of[keep], return_inverse=True)
-        return Windows(self.planes, self.origin[used], self.stride[used], self.step_of[used], window_of.ravel(),
-                       self.y0[keep], self.h[keep])  # fmt: skip
+        per_window = {name: getattr(self, name)[used] for name in ("origin", "stride", "scale", "step_of")}
+        return replace(self, **per_window, window_of=window_of.ravel(), y0=self.y0[keep], h=self.h[keep])
 
     def chunks(self) -> Iterator[tuple[slice, np.ndarray]]:
         """(a slice of windows of one lattice step, the candidates whose windows lie in it), at most
@@ -123,7 +126,7 @@ class Windows:
                 yield span, order[a:b]
 
 
-HALF_F32, ONE_F32 = np.float32(0.5), np.float32(1.0)
+ZERO_F32, HALF_F32, ONE_F32 = np.float32(0.0), np.float32(0.5), np.float32(1.0)
 
 
 @numba.njit(cache=True)
@@ -145,35 +148,42 @@ def _lattice_maps(a0, b0, width, height, cos_a, sin_a, step):
 
 
 @numba.njit(parallel=True, cache=True)
-def _lattice_planes(yuv, depth, width, height, scale, d0):
-    """The planes of TERMS at the inner points of bordered lattice blocks ((width + 2) x (height + 2) each,
-    sampled as yuv (n, 3) and depth (n,)), in float32: features.surface_normals (scale: mm per lattice
-    pixel per mm of depth) and the masks of features_at. Blocks are filled in parallel."""
-    inner, bordered = width * height, (width + 2) * (height + 2)
-    n = int(inner.sum())
-    start, base_of = np.cumsum(inner) - inner, np.cumsum(bordered) - bordered
-    d, valid, d2 = np.zeros(n, np.float32), np.zeros(n, np.float32), np.zeros(n, np.float32)
-    colour, normal = np.zeros((n, 4), np.float32), np.zeros((n, 4), np.float32)
-    for g in numba.prange(len(width)):
-        stride, base = width[g] + 2, base_of[g]
-        for row in range(height[g]):
-            for col in range(width[g]):
-                i = start[g] + row * width[g] + col
-                q = base + (row + 1) * stride + col + 1
+def _window_planes(yuv, depth, origin, stride, scale, d0):
+    """The planes of TERMS at every point of the windows (origin, stride, scale per window) of bordered
+    lattice samples yuv (N, 3) and depth (N,), in float32: features.surface_normals (scale: mm per
+    lattice pixel per mm of depth) and the masks of features_at. Windows are filled in parallel."""
+    n = len(origin)
+    shape = (n, PATCH, PATCH)
+    d, valid, d2 = np.empty(shape, np.float32), np.empty(shape, np.float32), np.empty(shape, np.float32)
+    colour, normal = np.empty((n, PATCH, PATCH, 4), np.float32), np.empty((n, PATCH, PATCH, 4), np.float32)
+    for w in numba.prange(n):
+        st = stride[w]
+        for row in range(PATCH):
+            for col in range(PATCH):
+                q = origin[w] + row * st + col
                 z = depth[q]
-                if np.isfinite(yuv[q, 0]) and np.isfinite(yuv[q, 1]) and np.isfinite(yuv[q, 2]):
-                    colour[i, 0], colour[i, 1], colour[i, 2], colour[i, 3] = yuv[q, 0], yuv[q, 1], yuv[q, 2], ONE_F32
-                    if np.isfinite(z):
-                        valid[i] = ONE_F32
-                        d[i] = z - d0
-                        d2[i] = d[i] * d[i]
-                        mm = scale[g] * z
-                        nx = -((depth[q + 1] - depth[q - 1]) * HALF_F32) / mm
-                        ny = -((depth[q + stride] - depth[q - stride]) * HALF_F32) / mm
-                        norm = np.sqrt(nx * nx + ny * ny + ONE_F32)
-                        n0, n1, n2 = nx / norm, ny / norm, ONE_F32 / norm
-                        if np.isfinite(n0) and np.isfinite(n1) and np.isfinite(n2):
-                            normal[i, 0], normal[i, 1], normal[i, 2], normal[i, 3] = n0, n1, n2, ONE_F32
+                y, u, v = yuv[q, 0], yuv[q, 1], yuv[q, 2]
+                inside = np.isfinite(y) and np.isfinite(u) and np.isfinite(v)
+                seen = inside and np.isfinite(z)
+                dz, n0, n1, n2, nm = ZERO_F32, ZERO_F32, ZERO_F32, ZERO_F32, ZERO_F32
+                if seen:
+                    dz = z - d0
+                    mm = scale[w] * z
+                    nx = -((depth[q + 1] - depth[q - 1]) * HALF_F32) / mm
+                    ny = -((depth[q + st] - depth[q - st]) * HALF_F32) / mm
+                    norm = np.sqrt(nx * nx + ny * ny + ONE_F32)
+                    a0, a1, a2 = nx / norm, ny / norm, ONE_F32 / norm
+                    if np.isfinite(a0) and np.isfinite(a1) and np.isfinite(a2):
+                        n0, n1, n2, nm = a0, a1, a2, ONE_F32
+                if not inside:
+                    y, u, v = ZERO_F32, ZERO_F32, ZERO_F32
+                d[w, row, col] = dz
+                valid[w, row, col] = ONE_F32 if seen else ZERO_F32
+                d2[w, row, col] = dz * dz
+                colour[w, row, col, 0], colour[w, row, col, 1], colour[w, row, col, 2] = y, u, v
+                colour[w, row, col, 3] = ONE_F32 if inside else ZERO_F32
+                normal[w, row, col, 0], normal[w, row, col, 1], normal[w, row, col, 2] = n0, n1, n2
+                normal[w, row, col, 3] = nm
     return d, valid, colour, normal, d2
 
 
@@ -221,14 +231,11 @@ def windows(frame: Frame, rows: np.ndarray) -> Windows:
     yuv = remap(frame.yuv, *maps).reshape(-1, 3)[:n_points]
     depth = remap(frame.depth_mm, *maps).reshape(-1)[:n_points]
     scale = (keys[:, 0] / frame.focal_px).astype(np.float32)
-    d, valid, colour, normal, d2 = _lattice_planes(yuv, depth, width, height, scale, d0)
-    planes = {"depth": d[:, None], "depth_mask": valid[:, None], "colour": colour, "normals": normal,
-              "depth_sq": d2[:, None]}  # fmt: skip
-    offset = np.cumsum(width * height) - width * height
-    origin = offset[w_group] + (w_b - b_min[w_group]) * width[w_group] + (w_a - a_min[w_group])
-    tables = {name: torch.from_numpy(table) for name, table in planes.items()}
-    return Windows(tables, origin.astype(np.int64), width[w_group].astype(np.int64), keys[w_group, 0],
-                   window_of.ravel(), box[:, 2], box[:, 3])  # fmt: skip
+    stride = width + 2
+    base = np.cumsum(stride * (height + 2)) - stride * (height + 2)
+    origin = base[w_group] + (w_b - b_min[w_group] + 1) * stride[w_group] + (w_a - a_min[w_group] + 1)
+    return Windows(yuv, depth, d0, origin.astype(np.int64), stride[w_group].astype(np.int64), scale[w_group],
+                   keys[w_group, 0], window_of.ravel(), box[:, 2], box[:, 3])  # fmt: skip
 
 
 def _band_sums(lhs: torch.Tensor, rhs: torch.Tensor, window_of, y0, h) -> torch.Tensor:
@@ -245,8 +252,12 @@ def _band_sums(lhs: torch.Tensor, rhs: torch.Tensor, window_of, y0, h) -> torch.
     for i, (a, b) in enumerate(zip(edges[:-1], edges[1:], strict=True)):
         part = lhs[:, a:b].reshape(kw, (b - a) * width)
         torch.addmm(running[i], part, rhs[a:b].reshape((b - a) * width, -1), out=running[i + 1])
-    window = torch.from_numpy(np.asarray(window_of))
-    return running[np.searchsorted(edges, y0 + h), window] - running[np.searchsorted(edges, y0), window]
+    flat = running.view(-1, rhs.shape[2])  # (segment end, window) -> one row
+
+    def at(rows: np.ndarray) -> torch.Tensor:
+        return flat.index_select(0, torch.from_numpy(np.searchsorted(edges, rows) * kw + np.asarray(window_of)))
+
+    return at(y0 + h) - at(y0)
 
 
 def _masked_sums(lhs: torch.Tensor, rhs: torch.Tensor, window_of, y0, h) -> torch.Tensor:

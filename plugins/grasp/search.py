@@ -50,7 +50,8 @@ def object_mask(
     if background is not None:
         if background.shape != rgb.shape:
             raise BadInputError(f"background {background.shape} does not match the image {rgb.shape}")
-        diff = np.abs(rgb.astype(np.int32) - background.astype(np.int32)).sum(axis=2) > BACKGROUND_THRESHOLD
+        absolute = np.abs(rgb.astype(np.int32) - background.astype(np.int32))
+        diff = absolute[..., 0] + absolute[..., 1] + absolute[..., 2] > BACKGROUND_THRESHOLD  # not .sum(2): slow
         if depth_m is not None and background_depth_m is not None:
             if background_depth_m.shape != depth_m.shape:
                 raise BadInputError(f"background depth {background_depth_m.shape} does not match {depth_m.shape}")
