@@ -196,6 +196,9 @@ def test_eval_writes_tables_2_1_to_2_3_with_the_thesis_beside(tiny, tmp_path):
     for row in detection:  # the synthetic data's scenes are known: detections are executed too
         assert 0.0 <= row["image_trial"] <= 1.0 and 0.0 <= row["object_trial"] <= 1.0
     assert "executed in simulation" in (results / "grasp-detection.md").read_text()
+    comparisons = json.loads((results / "grasp-detection.json").read_text())["comparisons"]
+    assert len(comparisons) == 6 and all(c["image_rect"]["images"] == 2 for c in comparisons)  # 1 image, 2 folds
+    assert "paired bootstrap" in (results / "grasp-detection.md").read_text()
 
 
 def test_the_trial_judge_replays_the_labelling_trials(tiny, tmp_path):

@@ -156,3 +156,20 @@ def test_a_directory_without_usable_cases_says_what_it_read(tmp_path):
     (tmp_path / "01" / "pcd0101.txt").write_text("not a point cloud")  # one image unreadable
     with pytest.raises(BadInputError, match=r"read 1 positive and 0 negative from 1 of 2 images \(1 unreadable"):
         load_cases(cornell.scan(tmp_path))
+
+
+def test_orderings_are_measured_as_paired_differences_with_an_interval():
+    from dlrobo_grasp.report import ORDERINGS, comparisons
+
+    rng = np.random.default_rng(0)
+    same = rng.random(200) < 0.8
+    det = {name: {"image_rect": same.astype(float).tolist()} for pair in ORDERINGS for name in pair}
+    better, worse = ORDERINGS[-1]
+    det[worse] = {"image_rect": (same & (rng.random(200) < 0.7)).astype(float).tolist()}  # loses ~24% of hits
+    det[better]["object_rect"] = [1.0, 0.0]  # no partner on the other row: not compared
+    rows = {(c["better"], c["worse"]): c for c in comparisons(det)}
+    clear = rows[(better, worse)]["image_rect"]
+    assert clear["difference"] > 0.15 and clear["ci95"][0] > 0.1 and clear["images"] == 200
+    tie = rows[ORDERINGS[0]]["image_rect"]  # identical per-image outcomes: no difference, no spread
+    assert tie["difference"] == 0.0 and tie["ci95"] == [0.0, 0.0]
+    assert "object_rect" not in rows[(better, worse)]

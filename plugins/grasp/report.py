@@ -14,6 +14,16 @@ from dlrobo_grasp.features import CHANNELS, PATCH
 
 METRICS = ("image_point", "image_rect", "object_point", "object_rect")
 TRIALS = ("image_trial", "object_trial")  # detections executed in simulation (synthetic data only)
+#: the thesis's orderings (better, worse) that Table 2.3 shows; `comparisons` measures each on the same images
+ORDERINGS = (
+    ("SAE, separate layer-1 feat.", "SAE, no mask-based scaling"),
+    ("SAE, L1 reg.", "SAE, separate layer-1 feat."),
+    ("SAE, struct. reg. two-stage", "SAE, L1 reg."),
+    ("SAE, struct. reg. two-stage", "SAE, struct. reg., 2nd pass only"),
+    ("SAE, struct. reg., 2nd pass only", "SAE, struct. reg., 1st pass only"),
+    ("SAE, struct. reg. two-stage", "Jiang et al. (hand-designed features + SVM)"),
+)
+BOOTSTRAP = 2000
 THESIS_ROBOT = (
     "the thesis's two-stage system succeeded in 89% of 100 real trials on a PR2 and 84% on a Baxter (sec. 2.8)"
 )
@@ -45,7 +55,27 @@ def tables(result: dict) -> dict[str, list[dict]]:
                 row[m] = mean(det[name][m])
                 row["images"][m] = len(det[name][m])
         detection.append(row)
-    return {"recognition": recognition, "modalities": modalities, "detection": detection}
+    return {"recognition": recognition, "modalities": modalities, "detection": detection,
+            "comparisons": comparisons(det)}  # fmt: skip
+
+
+def comparisons(det: dict, resamples: int = BOOTSTRAP, seed: int = 0) -> list[dict]:
+    """Each ordering's difference in every metric (better minus worse row), with a 95% paired bootstrap
+    interval over the test images: every row is scored on the same images, in the same order."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for better, worse in ORDERINGS:
+        row = {"better": better, "worse": worse}
+        for m in METRICS + TRIALS:
+            a, b = (np.asarray(det.get(n, {}).get(m, []), float) for n in (better, worse))
+            if a.size == 0 or a.size != b.size:
+                continue
+            diff = a - b
+            means = diff[rng.integers(0, diff.size, (resamples, diff.size))].mean(axis=1)
+            low, high = np.percentile(means, [2.5, 97.5])
+            row[m] = {"difference": float(diff.mean()), "ci95": [float(low), float(high)], "images": int(diff.size)}
+        out.append(row)
+    return out
 
 
 def _md_accuracy(title: str, rows: list[dict], meta: dict) -> str:
@@ -54,7 +84,33 @@ def _md_accuracy(title: str, rows: list[dict], meta: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _md_detection(rows: list[dict], meta: dict) -> str:
+def _md_comparisons(rows: list[dict], thesis: dict) -> list[str]:
+    metrics = [m for m in METRICS + TRIALS if any(m in r for r in rows)]
+    lines = [
+        "",
+        "The thesis's orderings, measured on the same test images: better row minus worse row, with a 95%",
+        f"paired bootstrap interval over the images ({BOOTSTRAP} resamples); thesis difference in brackets.",
+        "An interval that holds 0 does not settle the order.",
+        "",
+        "| better | worse | " + " | ".join(m.replace("_", "-wise ") for m in metrics) + " |",
+        "|---" * (len(metrics) + 2) + "|",
+    ]
+    for r in rows:
+        cells = []
+        for m in metrics:
+            if m not in r:
+                cells.append("-")
+                continue
+            low, high = r[m]["ci95"]
+            cell = f"{r[m]['difference']:+.3f} ({low:+.3f} .. {high:+.3f})"
+            if m in METRICS:
+                cell += f" [{thesis[r['better']][m] - thesis[r['worse']][m]:+.3f}]"
+            cells.append(cell)
+        lines.append(f"| {r['better']} | {r['worse']} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def _md_detection(rows: list[dict], meta: dict, ordering: list[dict] | None = None) -> str:
     lines = [
         "# Grasp detection (thesis Table 2.3)",
         "",
@@ -76,6 +132,8 @@ def _md_detection(rows: list[dict], meta: dict) -> str:
         cells = [f"{r[m]:.3f} / {r['thesis'][m]:.3f}" for m in METRICS]
         cells += [f"{r[m]:.3f}" if m in r else "-" for m in trials]
         lines.append(f"| {r['name']} | " + " | ".join(cells) + " |")
+    if ordering:
+        lines += _md_comparisons(ordering, {r["name"]: r["thesis"] for r in rows})
     lines += ["", "![detections](grasp-detections.png)", "", "![learned features](grasp-features.png)", ""]
     return "\n".join(lines)
 
@@ -161,12 +219,14 @@ def write(result: dict, results: Path, meta: dict) -> list[Path]:
     paths = [
         atomic_write_json(results / "grasp-recognition.json", {**base, "rows": t["recognition"]}),
         atomic_write_json(results / "grasp-modalities.json", {**base, "rows": t["modalities"]}),
-        atomic_write_json(results / "grasp-detection.json", {**base, "rows": t["detection"]}),
+        atomic_write_json(results / "grasp-detection.json",
+                          {**base, "rows": t["detection"], "comparisons": t["comparisons"]}),
         atomic_write_bytes(results / "grasp-recognition.md",
                            _md_accuracy("Grasp recognition (thesis Table 2.1)", t["recognition"], meta).encode()),
         atomic_write_bytes(results / "grasp-modalities.md",
                            _md_accuracy("Recognition by modality (thesis Table 2.2)", t["modalities"], meta).encode()),
-        atomic_write_bytes(results / "grasp-detection.md", _md_detection(t["detection"], meta).encode()),
+        atomic_write_bytes(results / "grasp-detection.md",
+                           _md_detection(t["detection"], meta, t["comparisons"]).encode()),
         atomic_write_bytes(results / "grasp-detections.png", detections_png(result["examples"])),
         atomic_write_bytes(results / "grasp-features.png", features_png(result["features"])),
     ]  # fmt: skip
