@@ -10,7 +10,7 @@ from dlrobo.cli import make_app
 from dlrobo.plugins import discover
 from dlrobo_grasp import cornell
 from dlrobo_grasp import dataset as gd
-from dlrobo_sapien.grasping import GraspWorld, Placement, TopDownGrasp
+from dlrobo_sapien.grasping import Grasp, GraspWorld, Placement
 from dlrobo_sapien.objects import CATEGORIES, library
 
 pytestmark = pytest.mark.sapien
@@ -40,16 +40,43 @@ def test_trial_tells_a_grasp_across_the_short_side_from_one_along_the_long_side(
     world = GraspWorld()
     box = next(o for o in library(0) if o.name == "box" and o.parts[0].size[0] > 0.05 and o.parts[0].size[1] < 0.035)
     place = Placement(0.0, 0.0, 0.4)
-    assert world.trial(box, place, TopDownGrasp(0.0, 0.0, 0.01, 0.4 + np.pi / 2))
-    assert not world.trial(box, place, TopDownGrasp(0.0, 0.0, 0.01, 0.4))
+    assert world.trial(box, place, Grasp(0.0, 0.0, 0.01, 0.4 + np.pi / 2))
+    assert not world.trial(box, place, Grasp(0.0, 0.0, 0.01, 0.4))
 
 
 def test_trial_fails_when_the_plates_land_on_the_object():
     world = GraspWorld()
     box = next(o for o in library(0) if o.name == "box" and o.parts[0].size[0] > 0.05 and o.parts[0].size[1] < 0.035)
     place, width = Placement(0.0, 0.0, 0.4), 2 * box.parts[0].size[1]  # the short side (half sizes)
-    assert world.trial(box, place, TopDownGrasp(0.0, 0.0, 0.01, 0.4 + np.pi / 2, width + 0.01))
-    assert not world.trial(box, place, TopDownGrasp(0.0, 0.0, 0.01, 0.4 + np.pi / 2, 0.6 * width))
+    assert world.trial(box, place, Grasp(0.0, 0.0, 0.01, 0.4 + np.pi / 2, width + 0.01))
+    assert not world.trial(box, place, Grasp(0.0, 0.0, 0.01, 0.4 + np.pi / 2, 0.6 * width))
+
+
+def test_a_tilted_approach_through_a_ball_holds_where_a_top_down_one_at_its_surface_fails():
+    world = GraspWorld()
+    ball = next(o for o in library(0) if o.name == "ball")
+    r, centre = ball.parts[0].size[0], np.array(ball.parts[0].position)
+    approach = np.array([np.sin(np.pi / 4), 0.0, -np.cos(np.pi / 4)])  # seen from 45 deg, as a head camera might
+    surface = centre - r * approach  # the point the camera sees at the ball's centre pixel
+    end = surface + 0.04 * approach
+    place = Placement(0.0, 0.0, 0.0)
+    assert world.trial(ball, place, Grasp(*end, np.pi / 2, approach=tuple(approach), axis=(0.0, 1.0, 0.0)))
+    aside = end + np.array([0.0, 0.025, 0.0])  # the same approach 2.5 cm to the side: a plate lands on the ball
+    assert not world.trial(ball, place, Grasp(*aside, np.pi / 2, approach=tuple(approach), axis=(0.0, 1.0, 0.0)))
+    top = centre[2] + r
+    assert not world.trial(ball, place, Grasp(surface[0], surface[1], top - 0.04, np.pi / 2))  # down at that point
+
+
+def test_the_palm_faces_along_the_approach_with_the_jaws_on_the_opening_axis():
+    from transforms3d.euler import euler2mat
+
+    approach = (0.3, -0.2, -0.9)
+    grasp = Grasp(0.0, 0.0, 0.1, 0.0, approach=approach, axis=(0.0, 1.0, 0.1))
+    palm = euler2mat(*grasp.palm_euler(), "rzyx")
+    a = np.array(approach) / np.linalg.norm(approach)
+    o = np.array([0.0, 1.0, 0.1]) - (np.array([0.0, 1.0, 0.1]) @ a) * a  # the axis made perpendicular
+    assert np.allclose(palm[:, 2], -a) and np.allclose(palm[:, 1], o / np.linalg.norm(o))
+    assert np.allclose(euler2mat(*Grasp(0, 0, 0.1, 0.7).palm_euler(), "rzyx")[:, 1], [np.cos(0.7), np.sin(0.7), 0])
 
 
 def test_tiny_dataset_reads_back_as_cornell(tiny):

@@ -22,25 +22,51 @@ def top_view(box_top: float | None):
     return RGBDFrame(np.zeros((480, 640, 3), np.uint8), depth, K, camera_pose=Pose(np.array([0.7, 0, 1.5]), LOOK_DOWN))
 
 
-def test_a_rectangle_becomes_a_top_down_grasp_in_the_robot_frame():
+def test_a_rectangle_becomes_a_grasp_in_the_robot_frame():
     frame = top_view(0.85)  # a box 10 cm tall
     assert table_height(top_view(None)) == pytest.approx(0.75)
     rect = GraspRectangle.from_center(319.5, 239.5, 0.0, 60, 20)  # opening axis along the image rows
     command = grasp_command(rect, frame, 0.75)
     x, y, z = command.pose.position
     assert (x, y) == pytest.approx((0.7, 0.0), abs=2e-3)
-    assert z == pytest.approx(0.85 - 0.04)  # sec. 2.8: 4 cm past the highest point of the central third
+    assert z == pytest.approx(0.85 - 0.04)  # sec. 2.8: 4 cm past the closest point of the central third
     assert command.opening_m == pytest.approx(0.08)  # the gripper fully open, whatever the rectangle's opening
     assert grasp_command(rect, frame, 0.75, "baxter-thin").opening_m == pytest.approx(0.04)
     labelled = top_down_grasp([319.5, 239.5, 0.0, 60, 20], frame.depth, frame.to_world, 0.75)  # the labels' rule
     assert labelled[2] == pytest.approx(0.85 - 0.02) and labelled[4] == pytest.approx(60 * 0.65 / K.fx, rel=1e-6)
     assert abs(np.sin(command.pose.yaw - (-np.pi / 2))) < 1e-9  # image right is world -y here
-    assert np.allclose(command.approach, [0, 0, -1])
+    assert np.allclose(command.approach, [0, 0, -1], atol=1e-6)  # a flat top: straight down
     low = grasp_command(rect, top_view(0.752), 0.75)  # a flat object: the fingertips stay 4 mm above the table
     assert low.pose.position[2] == pytest.approx(0.754)
     hole = top_view(0.79)
-    hole.depth[239, 319] = np.nan
-    assert grasp_command(rect, hole, 0.75) is None  # no depth at the grasp point
+    hole.depth[200:280, 300:340] = np.nan
+    assert grasp_command(rect, hole, 0.75) is None  # no depth in the rectangle's central third
+
+
+def slope_view(tilt_deg: float) -> RGBDFrame:
+    """The top view of a plane through (0.7, 0, 0.85) leaning `tilt_deg` about the world y axis."""
+    normal = np.array([np.sin(np.deg2rad(tilt_deg)), 0.0, np.cos(np.deg2rad(tilt_deg))])
+    base = top_view(None)
+    vv, uu = np.mgrid[0:480, 0:640]
+    centre = base.camera_pose.position
+    ray = base.to_world(uu.ravel(), vv.ravel(), np.ones(uu.size)) - centre  # world point at unit depth
+    depth = (normal @ np.array([0.7, 0.0, 0.85]) - normal @ centre) / (ray @ normal)
+    depth = np.where((depth > 0) & (depth < 5), depth, np.nan).reshape(480, 640).astype(np.float32)
+    return RGBDFrame(base.rgb, depth, K, camera_pose=base.camera_pose)
+
+
+def test_the_approach_is_against_the_surface_normal_within_the_arms_reach():
+    rect = GraspRectangle.from_center(319.5, 239.5, 0.0, 60, 20)  # opening along the image rows: world y
+    for tilt, expected in ((30.0, 30.0), (75.0, 60.0)):  # beyond 60 deg the arm comes in at 60
+        command = grasp_command(rect, slope_view(tilt), 0.75)
+        a = command.approach
+        lean = np.degrees(np.arccos(-a[2]))
+        assert lean == pytest.approx(expected, abs=1.0) and a[0] < 0 and abs(a[1]) < 1e-3  # into the slope
+        opening_axis = command.pose.rotation()[:, 0]
+        assert abs(opening_axis @ a) < 1e-9 and abs(opening_axis[1]) > 0.99
+        point = command.pose.position - 0.04 * a  # the grasping point: the centre at the closest depth
+        rise = 10 * 0.65 / K.fx * np.tan(np.deg2rad(tilt))  # the central third reaches 10 px up the slope
+        assert 0.85 - 1e-3 < point[2] < 0.85 + rise + 2e-3
 
 
 def test_wilson_interval():

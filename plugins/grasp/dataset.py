@@ -40,10 +40,10 @@ _STATE: dict = {}
 
 def _grasp_of(row: np.ndarray, depth: np.ndarray, intrinsics, camera_pose):
     """The top-down grasp a rectangle stands for (`dlrobo_grasp.robot.top_down_grasp`, table at z = 0)."""
-    from dlrobo_sapien.grasping import TopDownGrasp, pixel_to_world  # noqa: PLC0415
+    from dlrobo_sapien.grasping import Grasp, pixel_to_world  # noqa: PLC0415
 
     grasp = top_down_grasp(row, depth, lambda u, v, z: pixel_to_world(u, v, z, intrinsics, camera_pose))
-    return None if grasp is None else TopDownGrasp(*grasp)
+    return None if grasp is None else Grasp(*grasp)
 
 
 def trial_order(rows: np.ndarray, mask: np.ndarray, rng: np.random.Generator) -> np.ndarray:

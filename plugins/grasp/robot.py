@@ -3,11 +3,13 @@
 The protocol of sec. 2.8: the robot first takes a frame of the empty table as the background image
 (its depth also gives the table's height); then, trial after trial, one object is placed at a random
 position and orientation inside a 25 cm x 25 cm square, the robot takes one RGB-D frame, the two-stage
-detector picks the best rectangle, and the rectangle becomes a grasp (the point, a top-down approach,
-the rotation of the opening axis) that the robot executes as sec. 2.8 describes: the gripper, opened
-to its setting's full width, goes to a pre-grasp 10 cm above the grasp point and is driven 14 cm
-forwards, so that its fingertips end 4 cm past the grasp point (never lower than 4 mm above the table);
-then it closes, lifts 30 cm and holds 1 s, success when the object is still held. (The dataset's
+detector picks the best rectangle, and the rectangle becomes a grasp as sec. 2.8 describes: the grasping
+point is the rectangle's centre at the depth of the closest point in its central third, the approach
+vector is against the surface normal averaged around that point, and the gripper is turned about it to
+the rectangle's opening axis. The gripper, opened to its setting's full width, goes to a pre-grasp 10 cm
+back along the approach and is driven 14 cm forwards, so that its fingertips end 4 cm past the grasping
+point (never lower than 4 mm above the table); then it closes, lifts 30 cm and holds 1 s, success when
+the object is still held. (The dataset's
 labelling trials instead open the jaws to the rectangle's opening and stop 2 cm below the grasp point:
 a rectangle's short edges are where the plates go down, as in Cornell's labels.) On Baxter, as in the
 thesis, one of its two gripper settings is pre-selected per object and the search constrained to it
@@ -45,13 +47,17 @@ BACKEND_SETTING = {"pr2": None, "baxter-wide": "wide", "baxter-thin": "thin"}  #
 THESIS_SUCCESS = {"pr2": 0.89, "baxter": 0.84}  # Tables 2.4 and 2.5, 100 trials each
 LABEL_DEPTH_M = 0.02  # the labelling trials' fingertips: this far below the grasp point
 ROBOT_DEPTH_M = 0.14 - 0.10  # sec. 2.8: driven 14 cm forwards from a pre-grasp 10 cm back
+NORMAL_WINDOW_PX = 5  # the surface normal is averaged over the (2r + 1)^2 pixels around the closest point
+NORMAL_DEPTH_BAND_M = 0.02  # of which those within this depth of it
+MAX_APPROACH_TILT_DEG = 60.0  # the approach leans at most this far from straight down (the arm reaches from above)
 
 
-def top_down_grasp(row, depth: np.ndarray, to_world: Callable, table_z: float = 0.0, below_m: float = LABEL_DEPTH_M):
+def top_down_grasp(row, depth: np.ndarray, to_world: Callable, table_z: float = 0.0):
     """(x, y, fingertip z, yaw of the opening axis, opening), metres and radians, of the top-down grasp a
-    rectangle (cx, cy, angle, opening, jaw in pixels) stands for: its centre, its opening axis on the
-    object's surface, and the fingertips `below_m` below the highest point of the rectangle's central third
-    (sec. 2.3's grasp point), but at least 4 mm above the table. None where the depth is missing."""
+    rectangle (cx, cy, angle, opening, jaw in pixels) stands for in the dataset's labelling trials: its
+    centre, its opening axis on the object's surface, and the fingertips LABEL_DEPTH_M below the highest
+    point of the rectangle's central third (sec. 2.3's grasp point), but at least 4 mm above the table.
+    None where the depth is missing."""
     cx, cy, angle, opening, jaw = (float(v) for v in row)
     axis = np.array([np.cos(angle), np.sin(angle)])
     normal = np.array([-axis[1], axis[0]])
@@ -76,23 +82,77 @@ def top_down_grasp(row, depth: np.ndarray, to_world: Callable, table_z: float = 
     return (
         float(centre[0]),
         float(centre[1]),
-        max(table_z + 0.004, top - below_m),
+        max(table_z + 0.004, top - LABEL_DEPTH_M),
         float(np.arctan2(d[1], d[0])),
         float(np.hypot(d[0], d[1])),
     )
 
 
+def approach_grasp(row, frame: RGBDFrame, table_z: float, past_m: float = ROBOT_DEPTH_M):
+    """(where the fingertips end, the approach vector, the opening axis), metres in the robot's frame, of
+    the grasp sec. 2.8 makes of a rectangle (cx, cy, angle, opening, jaw in pixels): the grasping point is
+    the rectangle's centre at the depth of the closest point in its central third, the approach is against
+    the surface normal averaged around that point (leaning at most MAX_APPROACH_TILT_DEG from straight
+    down), the gripper turned about it to the rectangle's opening axis, and the fingertips end `past_m`
+    past the grasping point along the approach (never lower than 4 mm above the table). None where the
+    depth is missing."""
+    cx, cy, angle, opening, jaw = (float(v) for v in row)
+    depth = frame.depth
+    h, w = depth.shape
+    axis = np.array([np.cos(angle), np.sin(angle)])
+    across = np.array([-axis[1], axis[0]])
+    t, s = np.meshgrid(np.linspace(-opening / 6, opening / 6, 7), np.linspace(-jaw / 2, jaw / 2, 7))
+    u = np.clip((cx + t * axis[0] + s * across[0]).astype(int), 0, w - 1).ravel()
+    v = np.clip((cy + t * axis[1] + s * across[1]).astype(int), 0, h - 1).ravel()
+    z = depth[v, u]
+    if not np.isfinite(z).any():
+        return None
+    k = int(np.nanargmin(z))
+    u0, v0, z0 = int(u[k]), int(v[k]), float(z[k])
+    point = frame.to_world(np.array([cx]), np.array([cy]), np.array([z0]))[0]
+    r = NORMAL_WINDOW_PX
+    vv, uu = np.mgrid[max(v0 - r, 0) : min(v0 + r + 1, h), max(u0 - r, 0) : min(u0 + r + 1, w)]
+    zz = depth[vv, uu]
+    near = np.isfinite(zz) & (np.abs(zz - z0) < NORMAL_DEPTH_BAND_M)  # the surface around it, not what is behind
+    approach = TOP_DOWN.copy()
+    if near.sum() >= 6:
+        pts = frame.to_world(uu[near], vv[near], zz[near])
+        normal = np.linalg.svd(pts - pts.mean(axis=0))[2][2]  # the least-spread direction of the patch
+        if normal @ (frame.camera_pose.position - point) < 0:
+            normal = -normal  # out of the surface, towards the camera
+        approach = -normal
+    tilt = np.arccos(np.clip(-approach[2], -1.0, 1.0))
+    limit = np.deg2rad(MAX_APPROACH_TILT_DEG)
+    if tilt > limit:
+        level = approach[:2] / np.linalg.norm(approach[:2])
+        approach = np.array([np.sin(limit) * level[0], np.sin(limit) * level[1], -np.cos(limit)])
+    ends = frame.to_world(
+        np.array([cx - axis[0] * opening / 2, cx + axis[0] * opening / 2]),
+        np.array([cy - axis[1] * opening / 2, cy + axis[1] * opening / 2]),
+        np.array([z0, z0]),
+    )
+    d = ends[1] - ends[0]
+    opening_axis = d - (d @ approach) * approach
+    if np.linalg.norm(opening_axis) < 1e-9:
+        return None
+    end = point + past_m * approach
+    lowest = table_z + 0.004
+    if end[2] < lowest:  # stop where the fingertips are 4 mm above the table
+        end = point + approach * (point[2] - lowest) / -approach[2]
+    return end, approach, opening_axis / np.linalg.norm(opening_axis)
+
+
 def grasp_command(rect: GraspRectangle, frame: RGBDFrame, table_z: float, setting: str = "pr2") -> GraspCommand | None:
     """The GraspCommand (robot base frame) that executes a detected rectangle in `frame` as sec. 2.8 does
-    (module docstring): the gripper `setting` fully open, the fingertips ROBOT_DEPTH_M past the grasp point.
-    None without depth."""
+    (`approach_grasp`): the gripper `setting` fully open. None without depth."""
     cx, cy = rect.center
-    row = [cx, cy, rect.angle, rect.opening, rect.jaw]
-    grasp = top_down_grasp(row, frame.depth, frame.to_world, table_z, below_m=ROBOT_DEPTH_M)
+    grasp = approach_grasp([cx, cy, rect.angle, rect.opening, rect.jaw], frame, table_z)
     if grasp is None:
         return None
-    x, y, z, yaw, _ = grasp
-    return GraspCommand(Pose.from_yaw([x, y, z], yaw), TOP_DOWN, GRIPPERS[setting][1])
+    end, approach, opening_axis = grasp
+    down = -approach  # the pose's z axis points back along the approach, its x axis along the opening
+    pose = Pose.from_matrix(end, np.stack([opening_axis, np.cross(down, opening_axis), down], axis=1))
+    return GraspCommand(pose, approach, GRIPPERS[setting][1])
 
 
 def table_height(background: RGBDFrame) -> float:

@@ -4,10 +4,11 @@ The robot stands at a white table. Its head camera looks at the workspace centre
 the table top); `reset(object_id=..., x=..., y=..., yaw=...)` puts one object of the procedural library
 there (offsets in metres from the workspace centre, as the thesis's experiments placed objects inside a
 25 cm square), `reset(object_id=None)` clears the table (for the background image). `grasp(command)`
-executes a top-down parallel-jaw grasp in SAPIEN physics: the gripper goes to the commanded point
-(within the arm's positioning error), closes, lifts 30 cm and holds 1 s; the robot reports whether it
-still holds the object. Nothing of the simulator's state crosses the boundary: the task sees frames and
-outcomes only.
+executes a parallel-jaw grasp in SAPIEN physics: the gripper, oriented to the command's approach vector
+and opening axis, moves along the approach to the commanded point (within the arm's positioning error),
+closes, lifts 30 cm and holds 1 s; the robot reports whether it still holds the object. The arm reaches
+from above: an approach more than MAX_TILT_DEG from straight down is refused. Nothing of the
+simulator's state crosses the boundary: the task sees frames and outcomes only.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from dlrobo.errors import BadInputError
 from dlrobo.types import GraspCommand, GraspOutcome, Pose, RGBDFrame
 
 TABLE_HEIGHT_M = 0.75
+MAX_TILT_DEG = 75.0  # the steepest approach the arm takes, from straight down
 NOVEL_LIBRARY_SEED = 1  # objects of another library draw than the datasets' (seed 0): new to a detector
 
 
@@ -111,7 +113,7 @@ class SapienTabletopBackend(Backend):
         return RGBDFrame(frame.rgb, noisy, frame.intrinsics, camera_pose=pose, timestamp=frame.timestamp)
 
     def _grasp(self, command: GraspCommand) -> GraspOutcome:
-        from dlrobo_sapien.grasping import TopDownGrasp  # noqa: PLC0415
+        from dlrobo_sapien.grasping import Grasp  # noqa: PLC0415
 
         if self.world is None:
             self._tabletop()
@@ -119,14 +121,18 @@ class SapienTabletopBackend(Backend):
         widest, closed = self.gripper_settings[s["gripper"]]
         opening = min(command.opening_m, widest)
         sent = GraspCommand(command.pose, command.approach, opening)
-        if not np.allclose(command.approach, [0.0, 0.0, -1.0], atol=0.05):
-            raise BadInputError("this arm executes top-down grasps only (approach (0, 0, -1))")
+        approach = np.asarray(command.approach, float) / np.linalg.norm(command.approach)
+        if -approach[2] < np.cos(np.deg2rad(MAX_TILT_DEG)):
+            raise BadInputError(f"this arm reaches from above: approach within {MAX_TILT_DEG:.0f} deg of (0, 0, -1)")
         if s["spec"] is None:
             return GraspOutcome(sent, False)
         r = self.positioning_error_m * np.sqrt(s["rng"].uniform())  # uniform in a disc of that radius
         phi = s["rng"].uniform(0, 2 * np.pi)
         x, y, z = command.pose.position - self.origin
-        grasp = TopDownGrasp(x + r * np.cos(phi), y + r * np.sin(phi), z, command.pose.yaw, opening)
+        axis = command.pose.rotation()[:, 0]  # the pose's x axis is the opening axis
+        top_down = tuple(approach) == (0.0, 0.0, -1.0)
+        grasp = Grasp(x + r * np.cos(phi), y + r * np.sin(phi), z, command.pose.yaw, opening,
+                      tuple(approach), None if top_down else tuple(axis))  # fmt: skip
         return GraspOutcome(sent, bool(self.world.trial(s["spec"], s["placement"], grasp, closed_m=closed)))
 
     def _send(self, command: Any) -> None:

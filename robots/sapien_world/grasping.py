@@ -2,12 +2,15 @@
 grasp rectangles (as Jacquard was labelled): a parallel-jaw gripper opened to the rectangle's opening
 descends vertically at the grasp point with its jaws across the rectangle's opening axis, closes, lifts
 30 cm and holds 1 s; the grasp is positive when the object is still held. A plate that lands on the
-object instead of beside it makes the grasp fail, as it would on the real robot.
+object instead of beside it makes the grasp fail, as it would on the real robot. A grasp may also come
+along another approach vector (the robots of sec. 2.8 approach along the surface normal): the gripper
+then starts 30 cm back along it, is driven to the grasp point with that orientation, closes and lifts.
 
 Objects look as their trimesh surfaces (`dlrobo_sapien.objects.mesh`) and collide as their primitive
 parts. Two scenes per process: one that renders (table, lights, camera) and one for physics only (never
 rendered, so it pays no shader compilation). The gripper floats on x, y, z and yaw joints with two
-prismatic fingers under PD drives whose targets are ramped (a step target yanks the object away).
+prismatic fingers under PD drives whose targets are ramped (a step target yanks the object away); for a
+tilted approach two more revolute joints (pitch, roll) sit between the yaw joint and the palm.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ from dlrobo_sapien.scene import KinectCamera, look_at, new_scene
 GRIPPER_MAX_OPENING_M = 0.08
 FINGER_HALF = (0.01, 0.005, 0.03)  # half sizes: along the palm, across (jaw thickness), height
 KINECT_BASELINE_M, KINECT_DISPARITY_STEP = 0.075, 1 / 8
+APPROACH_START_M = 0.30  # a tilted approach starts this far back along its vector
 DATASET_CAMERA_EYE = (-0.28, 0.0, 0.52)  # the fixed viewpoint of the datasets: 0.59 m away, 62 deg down
 
 
@@ -37,16 +41,36 @@ class Placement:
 
 
 @dataclass(frozen=True)
-class TopDownGrasp:
-    """Gripper centre (x, y) in the table frame, fingertip height, the direction of the opening axis
-    (the line the jaws close along) and how far the jaws open before closing (the rectangle's opening:
-    its short edges are where the plates go down), in metres and radians."""
+class Grasp:
+    """Gripper centre (x, y) and fingertip height where the approach ends, in the table frame; the direction
+    of the opening axis (the line the jaws close along) and how far the jaws open before closing (the
+    rectangle's opening: its short edges are where the plates go down), in metres and radians. `approach`:
+    the unit direction the gripper moves in (top-down by default); for a tilted one `axis` is the opening
+    axis itself (perpendicular to the approach), else the horizontal direction `yaw`."""
 
     x: float
     y: float
     fingertip_z: float
     yaw: float
     opening: float = GRIPPER_MAX_OPENING_M
+    approach: tuple[float, float, float] = (0.0, 0.0, -1.0)
+    axis: tuple[float, float, float] | None = None
+
+    @property
+    def top_down(self) -> bool:
+        return tuple(self.approach) == (0.0, 0.0, -1.0)
+
+    def palm_euler(self) -> tuple[float, float, float]:
+        """(yaw, pitch, roll), rotating axes z-y-x, of the palm: its z axis against the approach, its y axis
+        (the fingers close along it) on the opening axis."""
+        from transforms3d.euler import mat2euler  # noqa: PLC0415
+
+        a = np.asarray(self.approach, float) / np.linalg.norm(self.approach)
+        o = np.asarray(self.axis if self.axis is not None else (np.cos(self.yaw), np.sin(self.yaw), 0.0), float)
+        o = o - (o @ a) * a
+        o /= np.linalg.norm(o)
+        z = -a
+        return mat2euler(np.stack([np.cross(o, z), o, z], axis=1), "rzyx")
 
 
 def _pose(part: Part, placement: Placement) -> sapien.Pose:
@@ -125,10 +149,11 @@ class GraspWorld:
         return frame, kinect_noise(frame.depth, on_object, spec, rng, frame.intrinsics.fx)
 
     # -- physics ----------------------------------------------------------------------------------------
-    def _new_physics(self) -> None:
+    def _new_physics(self, tilted: bool = False) -> None:
         """A fresh physics scene (ground and gripper) for each trial: PhysX keeps state across steps and
         removed bodies (contact caches, solver order), so a reused scene makes a trial's outcome depend on
-        the trials before it; a fresh one makes every trial a function of its grasp alone."""
+        the trials before it; a fresh one makes every trial a function of its grasp alone. `tilted`: the
+        gripper with pitch and roll joints too."""
         self.physics = sapien.Scene()
         self.physics.set_timestep(1 / 500)
         self.physics.add_ground(0.0)
@@ -144,7 +169,10 @@ class GraspWorld:
         lx = link(base, "prismatic", [[-1, 1]], euler2quat(0, 0, 0))
         ly = link(lx, "prismatic", [[-1, 1]], euler2quat(0, 0, np.pi / 2))
         lz = link(ly, "prismatic", [[0, 1.5]], euler2quat(0, -np.pi / 2, 0))
-        palm = link(lz, "revolute", [[-2 * np.pi, 2 * np.pi]], euler2quat(0, -np.pi / 2, 0))
+        palm = link(lz, "revolute", [[-2 * np.pi, 2 * np.pi]], euler2quat(0, -np.pi / 2, 0))  # yaw
+        if tilted:
+            pitch = link(palm, "revolute", [[-np.pi / 2, np.pi / 2]], euler2quat(0, 0, np.pi / 2))
+            palm = link(pitch, "revolute", [[-np.pi, np.pi]], euler2quat(0, 0, 0))  # roll
         palm.add_box_collision(sapien.Pose([0, 0, 2 * FINGER_HALF[2] + 0.01]), [0.02, 0.06, 0.01])
         grip = sapien.physx.PhysxMaterial(1.5, 1.2, 0.0)
         for side in (1, -1):
@@ -156,15 +184,15 @@ class GraspWorld:
             f.add_box_collision(sapien.Pose([0, 0, FINGER_HALF[2]]), FINGER_HALF, grip, density=500)
         self.gripper = ab.build(fix_root_link=True)
         self.joints = self.gripper.get_active_joints()
-        for j in self.joints[:4]:
+        for j in self.joints[:-2]:
             j.set_drive_properties(2e4, 2e3)
-        for j in self.joints[4:]:
+        for j in self.joints[-2:]:
             j.set_drive_properties(1e3, 1e2)
 
-    def trial(self, spec: ObjectSpec, placement: Placement, grasp: TopDownGrasp, closed_m: float = 0.0) -> bool:
+    def trial(self, spec: ObjectSpec, placement: Placement, grasp: Grasp, closed_m: float = 0.0) -> bool:
         """Whether the gripper, sent to `grasp`, lifts the object 15 cm and still holds it after 1 s. The
         fingers close until their inner faces are `closed_m` apart (a gripper setting's closed width)."""
-        self._new_physics()
+        self._new_physics(tilted=not grasp.top_down)
         b = self.physics.create_actor_builder()
         material = sapien.physx.PhysxMaterial(0.9, 0.7, 0.0)
         for part in spec.parts:
@@ -174,21 +202,28 @@ class GraspWorld:
             start_z = float(obj.get_pose().p[2])
             # the plates' inner faces at the rectangle's short edges
             open_half = min(grasp.opening / 2 + FINGER_HALF[1], GRIPPER_MAX_OPENING_M / 2)
-            palm_yaw = grasp.yaw - np.pi / 2  # the fingers close along the palm's y axis
-            target = np.array([grasp.x, grasp.y, 0.35, palm_yaw, open_half, open_half])
+            end = np.array([grasp.x, grasp.y, max(grasp.fingertip_z, 0.004)])
+            if grasp.top_down:
+                palm_yaw = grasp.yaw - np.pi / 2  # the fingers close along the palm's y axis
+                target = np.array([grasp.x, grasp.y, 0.35, palm_yaw, open_half, open_half])
+            else:
+                start = end - APPROACH_START_M * np.asarray(grasp.approach, float) / np.linalg.norm(grasp.approach)
+                target = np.array([*start, *grasp.palm_euler(), open_half, open_half])
+            fingers = [len(target) - 2, len(target) - 1]
             self.gripper.set_qpos(target.copy())
             for j, v in zip(self.joints, target, strict=True):
                 j.set_drive_target(v)
-            self._ramp(target, [2], max(grasp.fingertip_z, 0.004), 300)
-            self._ramp(target, [4, 5], closed_m / 2 + FINGER_HALF[1] if closed_m > 0 else 0.0, 250)
-            self._ramp(target, [2], grasp.fingertip_z + 0.3, 400)
+            self._ramp(target, [0, 1, 2], end, 300)
+            self._ramp(target, fingers, closed_m / 2 + FINGER_HALF[1] if closed_m > 0 else 0.0, 250)
+            self._ramp(target, [2], end[2] + 0.3, 400)
             for _ in range(500):
                 self.physics.step()
             return float(obj.get_pose().p[2]) - start_z > 0.15
         finally:
             self.physics = None  # the trial's scene goes with it
 
-    def _ramp(self, target: np.ndarray, idx: list[int], to: float, steps: int) -> None:
+    def _ramp(self, target: np.ndarray, idx: list[int], to, steps: int) -> None:
+        """Drive the joints `idx` linearly from their targets to `to` (one value or one per joint)."""
         start = target[idx].copy()
         for k in range(steps):
             target[idx] = start + (to - start) * (k + 1) / steps
