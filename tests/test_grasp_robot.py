@@ -6,6 +6,7 @@ import json
 import numpy as np
 import pytest
 
+from dlrobo.errors import BadInputError
 from dlrobo.types import CameraIntrinsics, Pose, RGBDFrame
 from dlrobo_grasp.rectangles import GraspRectangle
 from dlrobo_grasp.robot import SETTINGS, grasp_command, preselect_setting, table_height, top_down_grasp, wilson_interval
@@ -41,6 +42,9 @@ def test_a_rectangle_becomes_a_grasp_in_the_robot_frame():
     hole = top_view(0.79)
     hole.depth[200:280, 300:340] = np.nan
     assert grasp_command(rect, hole, 0.75) is None  # no depth in the rectangle's central third
+    assert grasp_command(rect, hole, 0.75, approach="normal") is None
+    with pytest.raises(BadInputError, match="approach"):
+        grasp_command(rect, frame, 0.75, approach="sideways")
 
 
 def slope_view(tilt_deg: float) -> RGBDFrame:
@@ -58,7 +62,7 @@ def slope_view(tilt_deg: float) -> RGBDFrame:
 def test_the_approach_is_against_the_surface_normal_within_the_arms_reach():
     rect = GraspRectangle.from_center(319.5, 239.5, 0.0, 60, 20)  # opening along the image rows: world y
     for tilt, expected in ((30.0, 30.0), (75.0, 60.0)):  # beyond 60 deg the arm comes in at 60
-        command = grasp_command(rect, slope_view(tilt), 0.75)
+        command = grasp_command(rect, slope_view(tilt), 0.75, approach="normal")
         a = command.approach
         lean = np.degrees(np.arccos(-a[2]))
         assert lean == pytest.approx(expected, abs=1.0) and a[0] < 0 and abs(a[1]) < 1e-3  # into the slope

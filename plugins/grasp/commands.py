@@ -256,16 +256,17 @@ def evaluate(data: Path, results: Path, json_out: Path | None, iterations: int, 
 
 
 def run_robot(robot, robot_name: str, model: Path, trials: int, objects: int, seed: int, json_out: Path | None,
-              results: Path | None) -> dict:  # fmt: skip
+              results: Path | None, approach: str = "top-down") -> dict:  # fmt: skip
     """Sec. 2.8 on a connected simulated robot: grasp trials with the detector, a summary and its files."""
     from dlrobo_grasp.robot import run_trials, summary  # noqa: PLC0415
 
     pair = DetectorPair.load(model)
     start = time.perf_counter()
-    done, frames = run_trials(robot, pair, robot_name, trials, objects, seed, log=console.print, keep_frames=6)
+    done, frames = run_trials(robot, pair, robot_name, trials, objects, seed, log=console.print, keep_frames=6,
+                              approach=approach)  # fmt: skip
     shown = model.resolve().relative_to(Path.cwd()) if model.resolve().is_relative_to(Path.cwd()) else model
     result = {**summary(done, robot_name), "seed": seed, "objects": objects, "model": str(shown),
-              "seconds": time.perf_counter() - start, "command": command_line()}  # fmt: skip
+              "approach": approach, "seconds": time.perf_counter() - start, "command": command_line()}  # fmt: skip
     if json_out:
         atomic_write_json(json_out, result)
     if results:

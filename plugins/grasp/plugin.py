@@ -165,6 +165,9 @@ class GraspTask(Task):
             objects: Annotated[int, typer.Option(help="Distinct objects, placed in turn (the thesis: 30).")] = 30,
             seed: Annotated[int, typer.Option(help="Seed of the objects, placements and sensor noise.")] = 0,
             model: Annotated[Path | None, typer.Option(help="Detector pair (default: the one shipped).")] = None,
+            approach: Annotated[
+                str, typer.Option(help="top-down, or normal: against the surface normal (sec. 2.8's rule).")
+            ] = "top-down",
             json_out: Annotated[Path | None, typer.Option("--json", help="Write every trial as JSON.")] = None,
             results: Annotated[
                 Path | None, typer.Option(help="Write grasp-robot-<robot>.{md,json,png} into this directory.")
@@ -175,6 +178,6 @@ class GraspTask(Task):
 
             backend = open_backend(robot, self.needs["robot"], command="dlrobo grasp run", registry=registry_of(ctx))
             with backend:
-                run_robot(backend, robot, model or SHIPPED_DETECTOR, trials, objects, seed, json_out, results)
+                run_robot(backend, robot, model or SHIPPED_DETECTOR, trials, objects, seed, json_out, results, approach)
 
         return app

@@ -244,7 +244,9 @@ def _robot_md(result: dict) -> str:
         "two-stage detector's best rectangle turned into a top-down grasp, executed in SAPIEN physics as",
         "sec. 2.8 does (the gripper fully open, driven 14 cm from a pre-grasp 10 cm back, i.e. its",
         "fingertips 4 cm past the grasp point; close, lift 30 cm, hold 1 s; success when the object is",
-        "still held; the arm places the gripper within 5 mm, the PR2's precision in the thesis). Objects",
+        "still held; the arm places the gripper within 5 mm, the PR2's precision in the thesis), approach: "
+        + {"top-down": "straight down.", "normal": "against the surface normal."}[result.get("approach", "top-down")],
+        "Objects",
         "from another draw of the procedural library than the training data (new to the detector).",
         "A placement counts only if one of up to 48 hand-chosen grasps holds (the thesis placed objects",
         "so that a viable grasp existed); a trial redraws up to 5 placements, else it is left out as not",

@@ -3,13 +3,14 @@
 The protocol of sec. 2.8: the robot first takes a frame of the empty table as the background image
 (its depth also gives the table's height); then, trial after trial, one object is placed at a random
 position and orientation inside a 25 cm x 25 cm square, the robot takes one RGB-D frame, the two-stage
-detector picks the best rectangle, and the rectangle becomes a grasp as sec. 2.8 describes: the grasping
-point is the rectangle's centre at the depth of the closest point in its central third, the approach
-vector is against the surface normal averaged around that point, and the gripper is turned about it to
-the rectangle's opening axis. The gripper, opened to its setting's full width, goes to a pre-grasp 10 cm
-back along the approach and is driven 14 cm forwards, so that its fingertips end 4 cm past the grasping
-point (never lower than 4 mm above the table); then it closes, lifts 30 cm and holds 1 s, success when
-the object is still held. (The dataset's
+detector picks the best rectangle, and the rectangle becomes a grasp that the robot executes as sec. 2.8
+describes: the gripper, opened to its setting's full width, goes to a pre-grasp 10 cm back along the
+approach and is driven 14 cm forwards, so that its fingertips end 4 cm past the grasp point (never lower
+than 4 mm above the table); then it closes, lifts 30 cm and holds 1 s, success when the object is still
+held. The approach is straight down by default (at the rectangle's centre, past the highest point of its
+central third); `approach="normal"` is sec. 2.8's own rule (the centre at the depth of the closest point
+in the central third, approached against the surface normal averaged there), which in this simulation
+holds fewer objects (the README has the measurement). (The dataset's
 labelling trials instead open the jaws to the rectangle's opening and stop 2 cm below the grasp point:
 a rectangle's short edges are where the plates go down, as in Cornell's labels.) On Baxter, as in the
 thesis, one of its two gripper settings is pre-selected per object and the search constrained to it
@@ -49,15 +50,16 @@ LABEL_DEPTH_M = 0.02  # the labelling trials' fingertips: this far below the gra
 ROBOT_DEPTH_M = 0.14 - 0.10  # sec. 2.8: driven 14 cm forwards from a pre-grasp 10 cm back
 NORMAL_WINDOW_PX = 5  # the surface normal is averaged over the (2r + 1)^2 pixels around the closest point
 NORMAL_DEPTH_BAND_M = 0.02  # of which those within this depth of it
+APPROACHES = ("top-down", "normal")
 MAX_APPROACH_TILT_DEG = 60.0  # the approach leans at most this far from straight down (the arm reaches from above)
 
 
-def top_down_grasp(row, depth: np.ndarray, to_world: Callable, table_z: float = 0.0):
+def top_down_grasp(row, depth: np.ndarray, to_world: Callable, table_z: float = 0.0, below_m: float = LABEL_DEPTH_M):
     """(x, y, fingertip z, yaw of the opening axis, opening), metres and radians, of the top-down grasp a
-    rectangle (cx, cy, angle, opening, jaw in pixels) stands for in the dataset's labelling trials: its
-    centre, its opening axis on the object's surface, and the fingertips LABEL_DEPTH_M below the highest
-    point of the rectangle's central third (sec. 2.3's grasp point), but at least 4 mm above the table.
-    None where the depth is missing."""
+    rectangle (cx, cy, angle, opening, jaw in pixels) stands for: its centre, its opening axis on the
+    object's surface, and the fingertips `below_m` below the highest point of the rectangle's central third
+    (the labelling trials' 2 cm by default), but at least 4 mm above the table. None where the depth is
+    missing."""
     cx, cy, angle, opening, jaw = (float(v) for v in row)
     axis = np.array([np.cos(angle), np.sin(angle)])
     normal = np.array([-axis[1], axis[0]])
@@ -82,7 +84,7 @@ def top_down_grasp(row, depth: np.ndarray, to_world: Callable, table_z: float = 
     return (
         float(centre[0]),
         float(centre[1]),
-        max(table_z + 0.004, top - LABEL_DEPTH_M),
+        max(table_z + 0.004, top - below_m),
         float(np.arctan2(d[1], d[0])),
         float(np.hypot(d[0], d[1])),
     )
@@ -142,17 +144,29 @@ def approach_grasp(row, frame: RGBDFrame, table_z: float, past_m: float = ROBOT_
     return end, approach, opening_axis / np.linalg.norm(opening_axis)
 
 
-def grasp_command(rect: GraspRectangle, frame: RGBDFrame, table_z: float, setting: str = "pr2") -> GraspCommand | None:
-    """The GraspCommand (robot base frame) that executes a detected rectangle in `frame` as sec. 2.8 does
-    (`approach_grasp`): the gripper `setting` fully open. None without depth."""
+def grasp_command(rect: GraspRectangle, frame: RGBDFrame, table_z: float, setting: str = "pr2",
+                  approach: str = "top-down") -> GraspCommand | None:  # fmt: skip
+    """The GraspCommand (robot base frame) that executes a detected rectangle in `frame`, the gripper
+    `setting` fully open, the fingertips ROBOT_DEPTH_M past the grasp point. `approach`: "top-down" (straight
+    down at the rectangle's centre, past the highest point of its central third) or "normal" (sec. 2.8's
+    surface-normal approach, `approach_grasp`). None without depth."""
+    if approach not in APPROACHES:
+        raise BadInputError(f"approach must be one of {', '.join(APPROACHES)}, got {approach!r}")
     cx, cy = rect.center
-    grasp = approach_grasp([cx, cy, rect.angle, rect.opening, rect.jaw], frame, table_z)
+    row = [cx, cy, rect.angle, rect.opening, rect.jaw]
+    if approach == "top-down":
+        grasp = top_down_grasp(row, frame.depth, frame.to_world, table_z, below_m=ROBOT_DEPTH_M)
+        if grasp is None:
+            return None
+        x, y, z, yaw, _ = grasp
+        return GraspCommand(Pose.from_yaw([x, y, z], yaw), TOP_DOWN, GRIPPERS[setting][1])
+    grasp = approach_grasp(row, frame, table_z)
     if grasp is None:
         return None
-    end, approach, opening_axis = grasp
-    down = -approach  # the pose's z axis points back along the approach, its x axis along the opening
+    end, vector, opening_axis = grasp
+    down = -vector  # the pose's z axis points back along the approach, its x axis along the opening
     pose = Pose.from_matrix(end, np.stack([opening_axis, np.cross(down, opening_axis), down], axis=1))
-    return GraspCommand(pose, approach, GRIPPERS[setting][1])
+    return GraspCommand(pose, vector, GRIPPERS[setting][1])
 
 
 def table_height(background: RGBDFrame) -> float:
@@ -180,13 +194,18 @@ class Trial:
 
 
 def run_trials(robot, pair, robot_name: str, trials: int, objects: int, seed: int,
-               log: Callable[[str], None] = print, keep_frames: int = 0) -> tuple[list[Trial], list]:  # fmt: skip
+               log: Callable[[str], None] = print, keep_frames: int = 0,
+               approach: str = "top-down") -> tuple[list[Trial], list]:  # fmt: skip
     """Run `trials` grasp trials over `objects` objects on a connected robot backend; returns the trials and
-    up to `keep_frames` (frame, trial) pairs for pictures."""
+    up to `keep_frames` (frame, trial) pairs for pictures. `approach` is how the detected grasps are
+    executed (`grasp_command`); the experimenter's hand-chosen grasps are top-down whatever it is, so the
+    placements are the same for both."""
     from dlrobo_grasp.detector import detect_two_stage  # noqa: PLC0415
 
     if trials < 1 or objects < 1:
         raise BadInputError("--trials and --objects must be at least 1")
+    if approach not in APPROACHES:
+        raise BadInputError(f"--approach must be one of {', '.join(APPROACHES)}, got {approach!r}")
     rng = np.random.default_rng([seed, 28])
     catalogue = robot.object_catalogue()
     chosen = [catalogue[int(k)] for k in rng.choice(len(catalogue), size=min(objects, len(catalogue)), replace=False)]
@@ -227,7 +246,7 @@ def run_trials(robot, pair, robot_name: str, trials: int, objects: int, seed: in
             continue
         rows = searched[setting]  # a viable placement has candidates
         det = detect_two_stage(pair.small, pair.large, pair.scaler, frame.rgb, frame.depth, rows, frame.intrinsics.fx)
-        command = grasp_command(det.rectangle, frame, table_z, setting)
+        command = grasp_command(det.rectangle, frame, table_z, setting, approach)
         if command is None:
             outcome_held, note = False, "no depth at the detected grasp"
         else:
