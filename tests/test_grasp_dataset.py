@@ -224,7 +224,8 @@ def test_eval_writes_tables_2_1_to_2_3_with_the_thesis_beside(tiny, tmp_path):
         assert 0.0 <= row["image_trial"] <= 1.0 and 0.0 <= row["object_trial"] <= 1.0
     assert "executed in simulation" in (results / "grasp-detection.md").read_text()
     comparisons = json.loads((results / "grasp-detection.json").read_text())["comparisons"]
-    assert len(comparisons) == 6 and all(c["image_rect"]["images"] == 2 for c in comparisons)  # 1 image, 2 folds
+    images = {r["name"]: r["images"]["image_rect"] for r in detection}
+    assert len(comparisons) == 6 and all(c["image_rect"]["images"] == images[c["better"]] for c in comparisons)
     assert "paired bootstrap" in (results / "grasp-detection.md").read_text()
 
 
