@@ -10,9 +10,9 @@ than 4 mm above the table); then it closes, lifts 30 cm and holds 1 s, success w
 held. The approach is straight down by default (at the rectangle's centre, past the highest point of its
 central third); `approach="normal"` is sec. 2.8's own rule (the centre at the depth of the closest point
 in the central third, approached against the surface normal averaged there), which in this simulation
-holds fewer objects (the README has the measurement). (The dataset's
-labelling trials instead open the jaws to the rectangle's opening and stop 2 cm below the grasp point:
-a rectangle's short edges are where the plates go down, as in Cornell's labels.) On Baxter, as in the
+holds fewer objects (the README has the measurement). The dataset's labelling trials instead open the
+jaws to the rectangle's opening and stop 2 cm below the grasp point: a rectangle's short edges are where
+the plates go down, as in Cornell's labels. On Baxter, as in the
 thesis, one of its two gripper settings is pre-selected per object and the search constrained to it
 (Fig. 2.10); the experimenter's choice is simulated as the setting under which more of the hand-chosen
 grasps below hold with the object at the square's centre. Objects come from another draw of the
