@@ -129,10 +129,8 @@ class SapienTabletopBackend(Backend):
         r = self.positioning_error_m * np.sqrt(s["rng"].uniform())  # uniform in a disc of that radius
         phi = s["rng"].uniform(0, 2 * np.pi)
         x, y, z = command.pose.position - self.origin
-        axis = command.pose.rotation()[:, 0]  # the pose's x axis is the opening axis
-        top_down = tuple(approach) == (0.0, 0.0, -1.0)
-        grasp = Grasp(x + r * np.cos(phi), y + r * np.sin(phi), z, command.pose.yaw, opening,
-                      tuple(approach), None if top_down else tuple(axis))  # fmt: skip
+        axis = tuple(command.pose.rotation()[:, 0])  # the pose's x axis is the opening axis
+        grasp = Grasp(x + r * np.cos(phi), y + r * np.sin(phi), z, command.pose.yaw, opening, tuple(approach), axis)
         return GraspOutcome(sent, bool(self.world.trial(s["spec"], s["placement"], grasp, closed_m=closed)))
 
     def _send(self, command: Any) -> None:

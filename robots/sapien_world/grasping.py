@@ -45,8 +45,8 @@ class Grasp:
     """Gripper centre (x, y) and fingertip height where the approach ends, in the table frame; the direction
     of the opening axis (the line the jaws close along) and how far the jaws open before closing (the
     rectangle's opening: its short edges are where the plates go down), in metres and radians. `approach`:
-    the unit direction the gripper moves in (top-down by default); for a tilted one `axis` is the opening
-    axis itself (perpendicular to the approach), else the horizontal direction `yaw`."""
+    the unit direction the gripper moves in (top-down by default). A tilted approach takes the opening axis
+    from `axis` (made perpendicular to the approach); a top-down one, or one without `axis`, from `yaw`."""
 
     x: float
     y: float
