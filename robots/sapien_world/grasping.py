@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import sapien
-from transforms3d.euler import euler2quat
+from transforms3d.euler import euler2quat, mat2euler
 
 from dlrobo_sapien.objects import ObjectSpec, Part, mesh
 from dlrobo_sapien.scene import KinectCamera, look_at, new_scene
@@ -63,8 +63,6 @@ class Grasp:
     def palm_euler(self) -> tuple[float, float, float]:
         """(yaw, pitch, roll), rotating axes z-y-x, of the palm: its z axis against the approach, its y axis
         (the fingers close along it) on the opening axis."""
-        from transforms3d.euler import mat2euler  # noqa: PLC0415
-
         a = np.asarray(self.approach, float) / np.linalg.norm(self.approach)
         o = np.asarray(self.axis if self.axis is not None else (np.cos(self.yaw), np.sin(self.yaw), 0.0), float)
         o = o - (o @ a) * a
