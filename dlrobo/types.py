@@ -60,19 +60,11 @@ class Pose:
 
     @classmethod
     def from_matrix(cls, position, rotation) -> Pose:
-        """A pose at `position` with the 3x3 rotation matrix `rotation` (its largest quaternion component
-        taken from the diagonal, the others from the off-diagonal terms: stable for every rotation)."""
-        r = np.asarray(rotation, dtype=float)
-        w2, x2, y2, z2 = (1 + np.array([1, 1, -1, -1]) * r[0, 0] + np.array([1, -1, 1, -1]) * r[1, 1]
-                          + np.array([1, -1, -1, 1]) * r[2, 2]) / 4  # fmt: skip
-        k = int(np.argmax([w2, x2, y2, z2]))
-        big = np.sqrt(max((w2, x2, y2, z2)[k], 1e-12))
-        sums = {  # 4 q_i q_j of every pair
-            (0, 1): r[2, 1] - r[1, 2], (0, 2): r[0, 2] - r[2, 0], (0, 3): r[1, 0] - r[0, 1],
-            (1, 2): r[0, 1] + r[1, 0], (1, 3): r[0, 2] + r[2, 0], (2, 3): r[1, 2] + r[2, 1],
-        }  # fmt: skip
-        q = np.array([big if i == k else sums[tuple(sorted((i, k)))] / (4 * big) for i in range(4)])
-        return cls(np.asarray(position, dtype=float), q)
+        """A pose at `position` with the 3x3 rotation matrix `rotation`."""
+        from scipy.spatial.transform import Rotation  # noqa: PLC0415
+
+        x, y, z, w = Rotation.from_matrix(np.asarray(rotation, dtype=float)).as_quat()
+        return cls(np.asarray(position, dtype=float), np.array([w, x, y, z]))
 
     def rotation(self) -> np.ndarray:
         """The 3x3 rotation matrix of the quaternion."""

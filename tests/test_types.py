@@ -92,3 +92,11 @@ def test_pixels_to_world_for_a_camera_looking_straight_down():
     assert np.allclose(right, 2.0 * image_right, atol=1e-12)
     with pytest.raises(BadInputError, match="camera pose"):
         frame().to_world([0], [0], [1.0])
+
+
+def test_a_pose_from_a_rotation_matrix_has_that_rotation():
+    rng = np.random.default_rng(0)
+    for q in [*rng.normal(size=(20, 4)), (0.0, 1.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0)]:  # incl. half turns
+        rotation = Pose(np.zeros(3), q).rotation()
+        pose = Pose.from_matrix([1.0, 2.0, 3.0], rotation)
+        assert np.allclose(pose.rotation(), rotation) and np.allclose(pose.position, [1.0, 2.0, 3.0])

@@ -45,8 +45,8 @@ AREA = PATCH * PATCH
 OUTPUT_MULTIPLE = 16  # products run at up to twice the rate with a multiple of this many output columns
 
 
-#: the planes sampled on a lattice for each first-layer term; each term's kernel also carries plain row sums
-#: of some of its planes (the band statistics) as extra output columns; "depth_sq" is only summed
+#: the planes of each first-layer term (built per window by `_window_planes`); each term's kernel also carries
+#: plain row sums of some of its planes (the band statistics) as extra output columns; "depth_sq" is only summed
 TERMS = {"depth": ("d",), "depth_mask": ("valid",), "colour": ("Y", "U", "V", "inside"),
          "normals": ("nx", "ny", "nz", "normal_mask"), "depth_sq": ("d^2",)}  # fmt: skip
 SUMMED = {"depth": (0,), "depth_mask": (0,), "colour": (3,), "normals": (3,), "depth_sq": (0,)}  # planes of the term
