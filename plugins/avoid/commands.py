@@ -20,6 +20,7 @@ from dlrobo.cli import command_line
 from dlrobo.errors import BadInputError
 from dlrobo.files import atomic_write_bytes, atomic_write_json
 from dlrobo.frames import encode_png, read_colour
+from dlrobo.workers import Pool
 from dlrobo_avoid import dataset as ds
 from dlrobo_avoid.bp import float_bp, local_labels, psi_rates_ramp, spiking_bp
 from dlrobo_avoid.experiment import CARDINALITIES, Bundle, Frames, evaluate, load_frames, train_bundle
@@ -49,7 +50,7 @@ def progress_bar():
         yield update
 
 
-def generate_dataset(out: Path, preset: str, seed: int, workers: int) -> dict:
+def generate_dataset(out: Path, preset: str, seed: int, workers: int | Pool) -> dict:
     with progress_bar() as update:
         manifest = ds.generate(
             out,

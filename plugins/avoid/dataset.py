@@ -25,7 +25,7 @@ from dlrobo.errors import BadInputError
 from dlrobo.files import atomic_write_bytes, atomic_write_json, output_directory
 from dlrobo.frames import encode_png
 from dlrobo.records import RecordLog
-from dlrobo.workers import map_jobs
+from dlrobo.workers import Pool, map_jobs
 
 FORMAT, VERSION = "dlrobo-avoid-dataset", 1
 CLASSES = ("trees", "buildings", "poles", "fences")
@@ -105,7 +105,7 @@ def generate(
     out: Path,
     preset: str = "thesis",
     seed: int = 0,
-    workers: int = 1,
+    workers: int | Pool = 1,
     progress: Callable[[int, int], None] | None = None,
 ) -> dict:
     """Render the dataset into `out` (resuming what is there); returns the manifest."""

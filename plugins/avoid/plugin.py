@@ -16,6 +16,7 @@ import typer
 
 from dlrobo.compose import open_backend, registry_of
 from dlrobo.task import Task
+from dlrobo.workers import RAY_HELP, Pool
 
 ISSUE = 5
 SHIPPED_MODELS = Path(__file__).resolve().parent / "models" / "avoid.safetensors"
@@ -64,11 +65,12 @@ class AvoidTask(Task):
             ] = Preset.thesis,
             seed: Annotated[int, typer.Option(help="Random seed; the same seed gives the same data.")] = 0,
             workers: Annotated[int, typer.Option(help="Rendering processes.")] = 1,
+            ray: Annotated[str | None, typer.Option(help=RAY_HELP)] = None,
         ) -> None:
             """Render outdoor scenes with trees, buildings, poles and fences, labelled per pixel."""
             from dlrobo_avoid.commands import generate_dataset  # noqa: PLC0415
 
-            generate_dataset(out, preset.value, seed, workers)
+            generate_dataset(out, preset.value, seed, Pool(workers, ray))
 
         @app.command("train")
         def train(

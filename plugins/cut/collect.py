@@ -26,7 +26,7 @@ from dlrobo.errors import BadInputError
 from dlrobo.files import atomic_write_bytes, atomic_write_json, output_directory
 from dlrobo.records import RecordLog
 from dlrobo.types import EndEffectorWrench
-from dlrobo.workers import map_jobs
+from dlrobo.workers import Pool, map_jobs
 from dlrobo_cut.controllers import FIXED, TUNING_GRID, StiffnessController, StiffnessParams, random_params
 
 FORMAT, VERSION = "dlrobo-cuts", 1
@@ -148,7 +148,7 @@ def collect(
     cuts: int | None = None,
     preset: str = "thesis",
     seed: int = 0,
-    workers: int = 1,
+    workers: int | Pool = 1,
     knife: str = "paring",
     materials_file: Path | None = None,
     progress: Callable[[int, int], None] | None = None,

@@ -11,12 +11,13 @@ from rich.console import Console
 from dlrobo.cli import command_line
 from dlrobo.errors import BadInputError
 from dlrobo.files import atomic_write_bytes, atomic_write_json
+from dlrobo.workers import Pool
 
 console = Console(stderr=True)
 TEMPERATURE_RANGE_C = (-30.0, 90.0)  # food from the freezer to just off the boil: where `--temperature` is accepted
 
 
-def collect(out: Path, robot: str, cuts: int | None, preset: str, seed: int, workers: int, knife: str,
+def collect(out: Path, robot: str, cuts: int | None, preset: str, seed: int, workers: int | Pool, knife: str,
             materials: Path | None) -> dict:  # fmt: skip
     from rich.progress import Progress  # noqa: PLC0415
 

@@ -14,6 +14,7 @@ import typer
 
 from dlrobo.compose import open_backend, registry_of
 from dlrobo.task import Task
+from dlrobo.workers import RAY_HELP, Pool
 
 ISSUE = 4
 MODELS = Path(__file__).resolve().parent / "models"
@@ -55,6 +56,7 @@ class CutTask(Task):
             ),
             seed: Annotated[int, typer.Option(help="Random seed; the same seed gives the same cuts.")] = 0,
             workers: Annotated[int, typer.Option(help="Simulation processes.")] = 1,
+            ray: Annotated[str | None, typer.Option(help=RAY_HELP)] = None,
             knife: Annotated[str, typer.Option(help="Knife in the gripper (cutting.toml or --materials).")] = "paring",
             materials: Annotated[Path | None, typer.Option(help="TOML file of extra materials and knives.")] = None,
         ) -> None:
@@ -62,7 +64,7 @@ class CutTask(Task):
             open_backend(robot, self.needs["robot"], command="dlrobo cut collect", registry=registry_of(ctx))
             from dlrobo_cut import commands  # noqa: PLC0415
 
-            commands.collect(out, robot, cuts, preset.value, seed, workers, knife, materials)
+            commands.collect(out, robot, cuts, preset.value, seed, Pool(workers, ray), knife, materials)
 
         @app.command("train")
         def train(

@@ -26,7 +26,7 @@ from dlrobo.errors import BadInputError
 from dlrobo.files import atomic_write_bytes, atomic_write_json, output_directory
 from dlrobo.frames import encode_png
 from dlrobo.records import RecordLog
-from dlrobo.workers import map_jobs
+from dlrobo.workers import Pool, map_jobs
 from dlrobo_grasp import cornell
 from dlrobo_grasp.rectangles import GraspRectangle
 from dlrobo_grasp.robot import top_down_grasp
@@ -178,7 +178,7 @@ def generate(
     out: Path,
     preset: str = "cornell",
     seed: int = 0,
-    workers: int = 1,
+    workers: int | Pool = 1,
     progress: Callable[[int, int], None] | None = None,
     viewpoints: str = "fixed",
 ) -> dict:

@@ -14,6 +14,7 @@ import typer
 
 from dlrobo.compose import open_backend, registry_of
 from dlrobo.task import Task
+from dlrobo.workers import RAY_HELP, Pool
 
 
 class Gripper(StrEnum):
@@ -65,6 +66,7 @@ class GraspTask(Task):
             ] = Viewpoints.fixed,
             seed: Annotated[int, typer.Option(help="Random seed; the same seed gives the same data.")] = 0,
             workers: Annotated[int, typer.Option(help="Rendering processes.")] = 1,
+            ray: Annotated[str | None, typer.Option(help=RAY_HELP)] = None,
         ) -> None:
             """Render objects in SAPIEN and label rectangles by simulated grasp trials (Cornell format)."""
             from rich.console import Console  # noqa: PLC0415
@@ -79,7 +81,7 @@ class GraspTask(Task):
                     out,
                     preset.value,
                     seed,
-                    workers,
+                    Pool(workers, ray),
                     lambda done, total: bar.update(task, completed=done / total),
                     viewpoints.value,
                 )
