@@ -4,6 +4,7 @@ import json
 
 import numpy as np
 import pytest
+import torch
 from typer.testing import CliRunner
 
 from dlrobo.cli import make_app
@@ -227,6 +228,30 @@ def test_eval_writes_tables_2_1_to_2_3_with_the_thesis_beside(tiny, tmp_path):
     images = {r["name"]: r["images"]["image_rect"] for r in detection}
     assert len(comparisons) == 6 and all(c["image_rect"]["images"] == images[c["better"]] for c in comparisons)
     assert "paired bootstrap" in (results / "grasp-detection.md").read_text()
+
+
+def test_eval_with_folds_side_by_side_gives_the_serial_tables(tiny, tmp_path):
+    app = make_app(discover(env={}))
+    rows = {}
+    threads = torch.get_num_threads()
+    for name, extra in (("serial", []), ("parallel", ["--workers", "2"])):
+        args = ["grasp", "eval", "--data", str(tiny), "--results", str(tmp_path / name), "--folds", "2",
+                "--iterations", "2", "--max-images", "1", "--work", str(tmp_path / f"work-{name}"), *extra]  # fmt: skip
+        # one thread, as each of the two workers gets on two cores: other thread counts sum floats in
+        # another order, which can flip a borderline rectangle of this tiny set
+        torch.set_num_threads(1 if name == "serial" else 2)
+        try:
+            result = CliRunner().invoke(app, args)
+        finally:
+            torch.set_num_threads(threads)
+        assert result.exit_code == 0, result.output
+        assert "image-wise fold 2/2:" in result.output  # the workers' log lines reach the console
+        rows[name] = {table: json.loads((tmp_path / name / f"grasp-{table}.json").read_text())["rows"]
+                      for table in ("detection", "recognition")}  # fmt: skip
+    assert sorted(p.name for p in (tmp_path / "work-parallel").glob("*.json")) == sorted(
+        p.name for p in (tmp_path / "work-serial").glob("*.json")
+    )
+    assert rows["parallel"] == rows["serial"]
 
 
 def test_the_trial_judge_replays_the_labelling_trials(tiny, tmp_path):

@@ -12,6 +12,7 @@ from dlrobo.cli import command_line
 from dlrobo.errors import BadInputError
 from dlrobo.files import atomic_write_bytes, atomic_write_json
 from dlrobo.frames import encode_png, read_colour
+from dlrobo.workers import Pool
 from dlrobo_grasp import cornell
 from dlrobo_grasp.detector import detect_two_stage, plate_score_maps
 from dlrobo_grasp.search import candidates, object_mask
@@ -227,14 +228,14 @@ def bench(model: Path, json_out: Path | None, repeats: int, reference_repeats: i
 
 
 def evaluate(data: Path, results: Path, json_out: Path | None, iterations: int, folds: int,
-             max_images: int | None, work: Path | None = None) -> dict:  # fmt: skip
+             max_images: int | None, work: Path | None = None, workers: int | Pool = 1) -> dict:  # fmt: skip
     from dlrobo_grasp.evaluate import run  # noqa: PLC0415
     from dlrobo_grasp.report import tables, write  # noqa: PLC0415
 
     if folds < 2:
         raise BadInputError("--folds must be at least 2")
     start = time.perf_counter()
-    result = run(data, iterations, folds, log=console.print, max_images=max_images, work=work)
+    result = run(data, iterations, folds, log=console.print, max_images=max_images, work=work, workers=workers)
     meta = {
         "command": command_line(),
         "data": str(data),

@@ -29,6 +29,7 @@ import numpy as np
 import torch
 
 from dlrobo.files import atomic_write_bytes, atomic_write_json
+from dlrobo.workers import Pool, map_jobs
 from dlrobo_grasp import cornell
 from dlrobo_grasp.dataset import TrialJudge
 from dlrobo_grasp.detector import UNIT_MODALITY, InputScaler
@@ -196,19 +197,25 @@ def _detect_metrics(rect: GraspRectangle, truths: list[GraspRectangle]) -> tuple
     return point_metric(rect, truths, POINT_PX), rectangle_metric(rect, truths)
 
 
+def _splits(index, folds: int, seed: int) -> dict[str, list[int]]:
+    return {
+        "image": cornell.image_wise_folds(index, folds, seed),
+        "object": cornell.object_wise_folds(index, folds, seed),
+    }
+
+
 def run(data: Path, iterations: int = 100, folds: int = 5, seed: int = 0, log: Callable[[str], None] = print,
-        max_images: int | None = None, work: Path | None = None) -> dict:  # fmt: skip
+        max_images: int | None = None, work: Path | None = None, workers: int | Pool = 1) -> dict:  # fmt: skip
     """Both cross-validations; with `work`, each finished fold is kept there and a rerun with the same data
-    and settings reads it back instead of recomputing it (a killed evaluation resumes)."""
+    and settings reads it back instead of recomputing it (a killed evaluation resumes). With several
+    `workers` (or a Ray cluster) the folds left to do run side by side, each in its own process, and the
+    tables are assembled in fold order as in a serial run."""
     index = cornell.scan(data)
     cases = load_cases(index)
     judge = TrialJudge.for_data(data)
     log(f"{len(cases.labels)} rectangles from {len(index.images)} images"
         + ("; detections are also executed in simulation" if judge else ""))  # fmt: skip
-    splits = {
-        "image": cornell.image_wise_folds(index, folds, seed),
-        "object": cornell.object_wise_folds(index, folds, seed),
-    }
+    splits = _splits(index, folds, seed)
     recognition: dict[str, list[float]] = {}
     detection: dict[str, dict[str, list[float]]] = {}
     examples: list = []
@@ -216,17 +223,30 @@ def run(data: Path, iterations: int = 100, folds: int = 5, seed: int = 0, log: C
     key = {"data": fingerprint(index), "iterations": iterations, "folds": folds, "seed": seed, "max_images": max_images,
            "finetune_decays": list(FINETUNE_DECAYS)}  # fmt: skip
     by_number = {image.number: image for image in index.images}
+    pool = workers if isinstance(workers, Pool) else Pool(workers)
+    computed: dict[tuple[str, int], dict | None] = {}
+    if pool.processes > 1 or pool.ray:
+        threads = 1 if pool.ray else max(1, torch.get_num_threads() // pool.processes)
+        jobs = [(str(data), split, fold, folds, iterations, seed, max_images, threads)
+                for split in splits for fold in range(folds) if _load_fold(work, split, fold, key) is None]  # fmt: skip
+        for split, fold, record, lines in map_jobs(_fold_job, jobs, pool):
+            for line in lines:
+                log(line)
+            computed[(split, fold)] = record
+            if record is not None and work is not None:
+                _save_fold(work, split, fold, key, record)
     for split, fold_of in splits.items():
         for fold in range(folds):
-            done = _load_fold(work, split, fold, key)
-            record = done if done is not None else _fold(
-                index, cases, split, fold_of, fold, folds, iterations, seed, max_images, judge, log)  # fmt: skip
+            if (split, fold) in computed:
+                record = computed[(split, fold)]
+            elif (record := _load_fold(work, split, fold, key)) is not None:
+                log(f"{split}-wise fold {fold + 1}/{folds}: read back from {work}")
+            else:
+                record = _fold(index, cases, split, fold_of, fold, folds, iterations, seed, max_images, judge, log)
+                if record is not None and work is not None:
+                    _save_fold(work, split, fold, key, record)
             if record is None:
                 continue
-            if done is None and work is not None:
-                _save_fold(work, split, fold, key, record)
-            elif done is not None:
-                log(f"{split}-wise fold {fold + 1}/{folds}: read back from {work}")
             for name, value in record["recognition"].items():
                 recognition.setdefault(name, []).append(value)
             for name, metrics in record["detection"].items():
@@ -243,6 +263,17 @@ def run(data: Path, iterations: int = 100, folds: int = 5, seed: int = 0, log: C
                 )
     return {"recognition": recognition, "detection": detection, "examples": examples, "images": len(index.images),
             "rectangles": int(len(cases.labels)), "features": features}  # fmt: skip
+
+
+def _fold_job(job: tuple) -> tuple[str, int, dict | None, list[str]]:
+    """One fold in a worker process: (split, fold, its record, its log lines)."""
+    data, split, fold, folds, iterations, seed, max_images, threads = job
+    torch.set_num_threads(threads)
+    index = cornell.scan(Path(data))
+    lines: list[str] = []
+    record = _fold(index, load_cases(index), split, _splits(index, folds, seed)[split], fold, folds, iterations, seed,
+                   max_images, TrialJudge.for_data(Path(data)), lines.append)  # fmt: skip
+    return split, fold, record, lines
 
 
 def _fold_paths(work: Path, split: str, fold: int) -> tuple[Path, Path]:

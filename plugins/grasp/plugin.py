@@ -141,11 +141,13 @@ class GraspTask(Task):
             work: Annotated[
                 Path, typer.Option(help="Finished folds are kept here; a rerun with the same settings resumes.")
             ] = Path("out/grasp-eval"),
+            workers: Annotated[int, typer.Option(help="Folds run side by side, one process each.")] = 1,
+            ray: Annotated[str | None, typer.Option(help=RAY_HELP)] = None,
         ) -> None:
             """Reproduce Tables 2.1-2.3 (recognition, modalities, detection) by cross-validation."""
             from dlrobo_grasp.commands import evaluate as run_eval  # noqa: PLC0415
 
-            run_eval(data, results, json_out, iterations, folds, max_images, work)
+            run_eval(data, results, json_out, iterations, folds, max_images, work, Pool(workers, ray))
 
         @app.command("bench")
         def bench(
