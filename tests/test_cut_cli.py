@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 from typer.testing import CliRunner
 
 from dlrobo.cli import make_app
@@ -66,6 +67,24 @@ def test_eval_writes_every_row_of_table_3_1(app, cuts_tiny, tmp_path):
     assert (results / "cut-prediction.png").stat().st_size > 1000
     assert "| DeepMPC |" in (results / "cut-prediction.md").read_text()
     assert json.loads((tmp_path / "t.json").read_text())["rows"][0]["name"] == "Linear state-space"
+
+
+def test_eval_with_the_deep_models_side_by_side_gives_the_serial_table(app, cuts_tiny, tmp_path):
+    rows = {}
+    threads = torch.get_num_threads()
+    for name, extra in (("serial", []), ("parallel", ["--workers", "2"])):
+        args = ["cut", "eval", "--data", str(cuts_tiny), "--work", str(tmp_path / f"work-{name}"),
+                "--results", str(tmp_path / name), "--iterations", "3", *extra]  # fmt: skip
+        torch.set_num_threads(1 if name == "serial" else 2)  # one thread per model in both runs
+        try:
+            result = runner.invoke(app, args)
+        finally:
+            torch.set_num_threads(threads)
+        assert result.exit_code == 0, result.output
+        rows[name] = [{k: v for k, v in r.items() if k != "predict_ms"}
+                      for r in json.loads((tmp_path / name / "cut-prediction.json").read_text())["rows"]]  # fmt: skip
+    assert "recurrent_deep: training" in result.output and "resumed from" in result.output  # trained, then read back
+    assert rows["parallel"] == rows["serial"]
 
 
 def test_eval_on_missing_data_is_one_clear_line(app, tmp_path):

@@ -74,12 +74,16 @@ def train(data: Path, out: Path, iterations: int, seed: int) -> Path:
     return path
 
 
-def evaluate(data: Path, work: Path, results: Path, json_out: Path | None, iterations: int, seed: int) -> dict:
-    from dlrobo_cut.evaluate import run  # noqa: PLC0415
+def evaluate(data: Path, work: Path, results: Path, json_out: Path | None, iterations: int, seed: int,
+             workers: Pool | None = None) -> dict:  # fmt: skip
+    from dlrobo_cut.evaluate import run, train_side_by_side  # noqa: PLC0415
     from dlrobo_cut.report import write  # noqa: PLC0415
 
     start = time.perf_counter()
     prepared, cutset = _prepared(data, seed)
+    if workers is not None and (workers.processes > 1 or workers.ray):
+        console.print("training the deep models side by side")
+        train_side_by_side(data, work, iterations, seed, workers, console.print)
     table = run(prepared, work, iterations, seed, console.print)
     table.update({"command": command_line(), "data": str(data), "skipped": cutset.skipped,
                   "seconds": round(time.perf_counter() - start, 1)})  # fmt: skip

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from dlrobo.workers import Pool, map_jobs
 from dlrobo_cut.baselines import ARMAX, GaussianProcess, GMMLinear, KNearest, LinearStateSpace, rollout
 from dlrobo_cut.data import FUTURE_BLOCKS, B
 from dlrobo_cut.model import DeepMPC, RecurrentDeep, SimpleDeep, lbfgs, weight_decay
@@ -22,6 +23,7 @@ from dlrobo_cut.training import (
     Prepared,
     absolute,
     errors_mm,
+    prepare,
     resume_or_train,
     train_deepmpc,
     train_rollout,
@@ -62,6 +64,57 @@ def _torch_model(name: str, make, train_fn, work: Path, key: dict, log) -> tuple
 
     result = resume_or_train(work / f"{name}.safetensors", model, key, fit, log, name)
     return model.eval(), result
+
+
+def _one_step(model: SimpleDeep, data: Prepared, iterations: int, log) -> dict:
+    """The simple two-layer network, trained for one-step prediction."""
+    _, v_cur, u_next, x_next = data.pairs
+    fit = lbfgs(
+        list(model.parameters()),
+        lambda: ((model.step(v_cur, u_next) - x_next) ** 2).sum(-1).mean() + DECAY * weight_decay(model),
+        iterations,
+        on_progress=lambda i, loss: log(f"  iteration {i}: objective {loss:.4f}"),
+    )
+    return {"iterations": fit.iterations, "objective": fit.train_loss}
+
+
+#: the deep models of the table, each seeded on its own (so that they can be trained in any order)
+DEEP_MODELS = ("simple_deep", "deepmpc", "recurrent_deep", "deepmpc_random_init")
+
+
+def train_deep(name: str, data: Prepared, work: Path, iterations: int, seed: int, log) -> tuple:
+    """One deep model of the table, trained, or read back from its checkpoint in `work`: (model, fit), or
+    for "deepmpc" (the recurrent model, its phase-2 non-recurrent self, per-phase fits)."""
+    key = {"data": data.fingerprint, "seed": seed, "iterations": iterations}
+    if name == "deepmpc":
+        return train_deepmpc(data, work / "deepmpc", (iterations,) * 3, seed, log)
+    if name == "simple_deep":
+        torch.manual_seed(seed)
+        return _torch_model(name, SimpleDeep, lambda m: _one_step(m, data, iterations, log), work, key, log)
+    rollout_fit = lambda m: train_rollout(m, data, iterations, log)  # noqa: E731
+    torch.manual_seed(seed + (1 if name == "recurrent_deep" else 2))
+    return _torch_model(name, RecurrentDeep if name == "recurrent_deep" else DeepMPC, rollout_fit, work, key, log)
+
+
+def train_side_by_side(cuts_dir: Path, work: Path, iterations: int, seed: int, pool: Pool, log=print) -> None:
+    """Train the deep models of the table at once, one process each (on `pool`), into their checkpoints
+    in `work`, from which `run` then reads them back; models already trained are only read back."""
+    Path(work).mkdir(parents=True, exist_ok=True)
+    threads = 1 if pool.ray else max(1, torch.get_num_threads() // pool.processes)
+    jobs = [(str(cuts_dir), str(work), iterations, seed, name, threads) for name in DEEP_MODELS]
+    for name, lines in map_jobs(_train_job, jobs, pool):
+        for line in lines:
+            log(f"{name}: {line}" if line.startswith("  ") else line)
+
+
+def _train_job(job: tuple) -> tuple[str, list[str]]:
+    from dlrobo_cut.data import load_cuts  # noqa: PLC0415
+
+    cuts_dir, work, iterations, seed, name, threads = job
+    torch.set_num_threads(threads)
+    lines: list[str] = []
+    train_deep(name, prepare(load_cuts(Path(cuts_dir)).cuts, seed), Path(work), iterations, seed, lines.append)
+    return name, lines
 
 
 def run(data: Prepared, work: Path, iterations: int = 600, seed: int = 0, log=print) -> dict:
@@ -118,26 +171,13 @@ def run(data: Prepared, work: Path, iterations: int = 600, seed: int = 0, log=pr
             ms = _timed(lambda i: model(test.v[i : i + 1], test.u[i : i + 1]), min(TIMING_WINDOWS, len(tv)))
         score(name, absolute(pred, data, test), ms)
 
-    def one_step(model: SimpleDeep) -> dict:
-        fit = lbfgs(
-            list(model.parameters()),
-            lambda: ((model.step(v_cur, u_next) - x_next) ** 2).sum(-1).mean() + DECAY * weight_decay(model),
-            iterations,
-            on_progress=lambda i, loss: log(f"  iteration {i}: objective {loss:.4f}"),
-        )
-        return {"iterations": fit.iterations, "objective": fit.train_loss}
-
-    torch.manual_seed(seed)
-    key = {"data": data.fingerprint, "seed": seed, "iterations": iterations}
-    deep("Simple deep", _torch_model("simple_deep", SimpleDeep, one_step, work, key, log)[0])
-    trained, nonrecurrent, phases = train_deepmpc(data, work / "deepmpc", (iterations,) * 3, seed, log)
+    simple, _ = train_deep("simple_deep", data, work, iterations, seed, log)
+    deep("Simple deep", simple)
+    trained, nonrecurrent, phases = train_deep("deepmpc", data, work, iterations, seed, log)
     deep("DeepMPC, non-recurrent", nonrecurrent.eval())
-    rollout_fit = lambda m: train_rollout(m, data, iterations, log)  # noqa: E731
-    torch.manual_seed(seed + 1)
-    recurrent, recurrent_fit = _torch_model("recurrent_deep", RecurrentDeep, rollout_fit, work, key, log)
+    recurrent, recurrent_fit = train_deep("recurrent_deep", data, work, iterations, seed, log)
     deep("Recurrent deep", recurrent)
-    torch.manual_seed(seed + 2)
-    random_init, random_fit = _torch_model("deepmpc_random_init", DeepMPC, rollout_fit, work, key, log)
+    random_init, random_fit = train_deep("deepmpc_random_init", data, work, iterations, seed, log)
     deep("DeepMPC, random init", random_init)
     deep("DeepMPC", trained.eval())
     curves = {"DeepMPC": phases["phase3"], "Recurrent deep": recurrent_fit, "DeepMPC, random init": random_fit}

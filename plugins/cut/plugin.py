@@ -88,11 +88,13 @@ class CutTask(Task):
             json_out: Annotated[Path | None, typer.Option("--json", help="Also write the table as JSON here.")] = None,
             iterations: Annotated[int, typer.Option(help="L-BFGS iterations per deep model and phase.")] = 600,
             seed: Annotated[int, typer.Option(help="Seed of the split and the initial weights.")] = 0,
+            workers: Annotated[int, typer.Option(help="Deep models trained side by side, one process each.")] = 1,
+            ray: Annotated[str | None, typer.Option(help=RAY_HELP)] = None,
         ) -> None:
             """Prediction error against horizon for every model (Fig. 3.7, Table 3.1)."""
             from dlrobo_cut import commands  # noqa: PLC0415
 
-            commands.evaluate(data, work, results, json_out, iterations, seed)
+            commands.evaluate(data, work, results, json_out, iterations, seed, Pool(workers, ray))
 
         @app.command("predict")
         def predict(
