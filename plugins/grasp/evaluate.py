@@ -224,11 +224,12 @@ def run(data: Path, iterations: int = 100, folds: int = 5, seed: int = 0, log: C
            "finetune_decays": list(FINETUNE_DECAYS)}  # fmt: skip
     by_number = {image.number: image for image in index.images}
     pool = workers if isinstance(workers, Pool) else Pool(workers)
+    done = {(split, fold): _load_fold(work, split, fold, key) for split in splits for fold in range(folds)}
     computed: dict[tuple[str, int], dict | None] = {}
     if pool.processes > 1 or pool.ray:
         threads = 1 if pool.ray else max(1, torch.get_num_threads() // pool.processes)
         jobs = [(str(data), split, fold, folds, iterations, seed, max_images, threads)
-                for split in splits for fold in range(folds) if _load_fold(work, split, fold, key) is None]  # fmt: skip
+                for (split, fold), record in done.items() if record is None]  # fmt: skip
         for split, fold, record, lines in map_jobs(_fold_job, jobs, pool):
             for line in lines:
                 log(line)
@@ -239,7 +240,7 @@ def run(data: Path, iterations: int = 100, folds: int = 5, seed: int = 0, log: C
         for fold in range(folds):
             if (split, fold) in computed:
                 record = computed[(split, fold)]
-            elif (record := _load_fold(work, split, fold, key)) is not None:
+            elif (record := done[(split, fold)]) is not None:
                 log(f"{split}-wise fold {fold + 1}/{folds}: read back from {work}")
             else:
                 record = _fold(index, cases, split, fold_of, fold, folds, iterations, seed, max_images, judge, log)
