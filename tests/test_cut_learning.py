@@ -199,3 +199,25 @@ def test_saved_model_has_the_scaling_folded_in(cuts_tiny, tmp_path):
     path.write_bytes(b"not safetensors")
     with pytest.raises(BadInputError, match="corrupt"):
         load_model(path)
+
+
+def test_gaussian_process_keeps_the_kernel_its_validation_rollouts_prefer():
+    from dlrobo_cut.baselines import GaussianProcess
+
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(300, 4))
+    y = np.stack([np.sin(x[:, 0]), x[:, 1] * x[:, 2]], 1)
+    tried = []
+
+    def val(model):  # prefers the grid's middle kernel; records every one tried
+        kernel = model.model.kernel
+        tried.append((kernel.length_scale, model.model.alpha))
+        return abs(kernel.length_scale - 2.0) + abs(model.model.alpha - 0.03**2)
+
+    gp = GaussianProcess(samples=200, seed=0).fit(x, y, val)
+    assert len(tried) == len(GaussianProcess.LENGTH_SCALES) * len(GaussianProcess.NOISES)
+    assert (gp.length_scale, gp.noise) == (2.0, 0.03)
+    assert len(gp.model.X_train_) == 200
+    x_new = rng.normal(size=(50, 4)) * 0.5
+    truth = np.stack([np.sin(x_new[:, 0]), x_new[:, 1] * x_new[:, 2]], 1)
+    assert np.abs(gp.predict(x_new) - truth).mean() < 0.1

@@ -6,7 +6,8 @@ horizon with their own predictions fed back, as the deep models are:
   GMM-linear           a Gaussian mixture over (input, output), predicting its conditional mean (a
                        mixture of local linear models; 8 full-covariance components)
   5-NN                 scikit-learn k-nearest-neighbour regression, k = 5 (the thesis's best)
-  Gaussian process     scikit-learn GP, RBF + white noise kernel, on a subsample of the block pairs
+  Gaussian process     scikit-learn GP, RBF kernel, on 8000 of the block pairs (length scale and noise
+                       chosen on the validation windows)
 ARMAX (statsmodels SARIMAX) works on the 100 Hz series: per axis, the per-sample displacement is
 ARMA(2, 1) with the three forces as exogenous inputs, fitted on training cuts, filtered over a window's
 0.7 s of past and forecast over its 0.5 s of known future forces. The Y axis is held by the robot's
@@ -104,21 +105,39 @@ class GMMLinear:
 
 
 class GaussianProcess:
-    def __init__(self, samples: int = 1500, seed: int = 0) -> None:
+    """Exact GP regression (scikit-learn) on a random subsample of the block pairs: an RBF kernel of unit
+    amplitude over the scaled features, targets normalised per output, and the length scale and noise
+    chosen on the validation rollouts from a small grid (as the linear model's ridge penalty is).
+
+    Not by the marginal likelihood: maximising it picks a near-noiseless kernel with a longer length scale
+    and a large amplitude (noise at its lower bound, amplitude 4 to 316 for per-output-normalised targets),
+    which fits one step well and diverges when its own predictions are fed back: 9 to 75 mm at 0.5 s
+    across splits, against about 4 mm for the validation-chosen kernel (docs/notes/cut.md).
+    """
+
+    LENGTH_SCALES = (1.5, 2.0, 3.0)
+    NOISES = (0.01, 0.03, 0.1)  # noise standard deviation, in units of each output's standard deviation
+
+    def __init__(self, samples: int = 8000, seed: int = 0) -> None:
         self.samples, self.seed = samples, seed
 
-    def fit(self, x: np.ndarray, y: np.ndarray) -> GaussianProcess:
+    def fit(self, x: np.ndarray, y: np.ndarray, val: Callable[[object], float]) -> GaussianProcess:
         from sklearn.gaussian_process import GaussianProcessRegressor  # noqa: PLC0415
-        from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel  # noqa: PLC0415
+        from sklearn.gaussian_process.kernels import RBF  # noqa: PLC0415
 
         rng = np.random.default_rng(self.seed)
         pick = rng.choice(len(x), size=min(self.samples, len(x)), replace=False)
-        kernel = ConstantKernel(1.0) * RBF(length_scale=10.0) + WhiteKernel(0.1)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # convergence chatter of the kernel optimiser
-            self.model = GaussianProcessRegressor(kernel, normalize_y=True, random_state=self.seed).fit(
-                x[pick], y[pick]
-            )
+        best = None
+        for length in self.LENGTH_SCALES:
+            for noise in self.NOISES:
+                self.model = GaussianProcessRegressor(
+                    RBF(length, "fixed"), alpha=noise**2, optimizer=None, normalize_y=True
+                ).fit(x[pick], y[pick])
+                score = val(self)
+                if best is None or score < best[0]:
+                    best = (score, self.model, length, noise)
+                self.model = None
+        _, self.model, self.length_scale, self.noise = best
         return self
 
     def predict(self, x: np.ndarray) -> np.ndarray:

@@ -163,7 +163,9 @@ def run(data: Prepared, work: Path, iterations: int = 600, seed: int = 0, log=pr
     log("5-NN: fitting")
     block_model("5-NN", KNearest(5).fit(x_pairs, y_pairs))
     log("Gaussian process: fitting")
-    block_model("Gaussian process", GaussianProcess(seed=seed).fit(x_pairs, y_pairs))
+    gp = GaussianProcess(seed=seed).fit(x_pairs, y_pairs, val_error)
+    log(f"Gaussian process: length scale {gp.length_scale}, noise {gp.noise} (chosen on validation)")
+    block_model("Gaussian process", gp)
 
     def deep(name: str, model: torch.nn.Module) -> None:
         with torch.no_grad():
