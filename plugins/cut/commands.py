@@ -37,25 +37,35 @@ def collect(out: Path, robot: str, cuts: int | None, preset: str, seed: int, wor
     return manifest
 
 
-def _prepared(data: Path, seed: int):
+def _prepared(data: Path, seed: int, say=console.print):
     from dlrobo_cut.data import load_cuts  # noqa: PLC0415
     from dlrobo_cut.training import prepare  # noqa: PLC0415
 
     cutset = load_cuts(data)
     skipped = ", ".join(f"{n} {why}" for why, n in cutset.skipped.items()) or "none"
-    console.print(f"{len(cutset.cuts)} cuts from {data} (skipped: {skipped})")
+    say(f"{len(cutset.cuts)} cuts from {data} (skipped: {skipped})")
     return prepare(cutset.cuts, seed), cutset
 
 
 def train(data: Path, out: Path, iterations: int, seed: int) -> Path:
+    """Under torchrun (`torchrun --nproc-per-node N $(which dlrobo) cut train ...`) the ranks share the
+    training examples (`dlrobo.distributed`) and rank 0 alone prints and writes."""
     import torch  # noqa: PLC0415
 
+    from dlrobo import distributed  # noqa: PLC0415
     from dlrobo_cut.training import absolute, errors_mm, save_model, train_deepmpc  # noqa: PLC0415
 
+    rank, world = distributed.start()
+    say = console.print if rank == 0 else (lambda *_: None)
     start = time.perf_counter()
-    prepared, cutset = _prepared(data, seed)
+    prepared, cutset = _prepared(data, seed, say)
+    if world > 1:
+        say(f"data-parallel training on {world} ranks (torchrun), {torch.get_num_threads()} thread(s) each")
     work = Path(out).with_suffix(".ckpt")
-    model, _, metrics = train_deepmpc(prepared, work, (iterations,) * 3, seed, console.print)
+    model, _, metrics = train_deepmpc(prepared, work, (iterations,) * 3, seed, say)
+    if rank != 0:
+        distributed.barrier()  # rank 0 writes the model
+        return Path(out).with_suffix(".safetensors")
     with torch.no_grad():
         err = errors_mm(absolute(model(prepared.val.v, prepared.val.u).numpy(), prepared, prepared.val), prepared.val)
     card = {
@@ -68,9 +78,11 @@ def train(data: Path, out: Path, iterations: int, seed: int) -> Path:
         "phases": metrics,
         "val_error_mm_at_0.5s": float(err[:, -1].mean()),
         "train_seconds": round(time.perf_counter() - start, 1),
+        "ranks": world,
     }
     path = save_model(out, model, prepared.scaling, card)
     console.print(f"validation error at 0.5 s: {card['val_error_mm_at_0.5s']:.2f} mm; wrote {path} (+ .json card)")
+    distributed.barrier()
     return path
 
 

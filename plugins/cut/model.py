@@ -172,16 +172,24 @@ def lbfgs(
     on_progress: Callable[[int, float], None] | None = None,
     state_of: Callable[[], dict] | None = None,
     restore: Callable[[dict], None] | None = None,
+    share: float = 1.0,
 ) -> Fit:
-    """Full-batch L-BFGS (strong Wolfe line search), keeping the iterate with the lowest validation loss."""
+    """Full-batch L-BFGS (strong Wolfe line search), keeping the iterate with the lowest validation loss.
+
+    Under torchrun `objective` is this rank's part of the batch, `share` its fraction of the examples:
+    the ranks' weighted objectives and gradients are summed before every use (`dlrobo.distributed`), so
+    each rank steps on the whole batch's values; rank 0's validation score decides what is kept."""
+    from dlrobo import distributed  # noqa: PLC0415
+
+    distributed.broadcast_parameters(params)
     opt = torch.optim.LBFGS(params, lr=1.0, max_iter=every, history_size=20, line_search_fn="strong_wolfe")
     best_val, best_state, done, loss, curve = math.inf, None, 0, math.nan, []
 
     def closure():
         opt.zero_grad()
-        value = objective()
+        value = objective() if share == 1.0 else share * objective()
         value.backward()
-        return value
+        return distributed.sum_objective(value, params)
 
     while done < iterations:
         loss = float(opt.step(closure).detach())
@@ -191,7 +199,7 @@ def lbfgs(
         if on_progress:
             on_progress(done, loss)
         if validate is not None:
-            val = validate()
+            val = distributed.agree(validate() if distributed.is_main() else math.nan)
             curve.append((done, val))
             if val < best_val and state_of is not None:
                 best_val, best_state = val, copy.deepcopy(state_of())

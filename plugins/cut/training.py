@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from dlrobo import distributed
 from dlrobo.errors import BadInputError
 from dlrobo.files import atomic_write_bytes, atomic_write_json
 from dlrobo_cut.data import FUTURE_BLOCKS, PAST_BLOCKS, B, Cut, Scaling, chain, split, to_blocks, windows
@@ -148,7 +149,8 @@ def resume_or_train(ckpt: Path, model: torch.nn.Module, key: dict, train: Callab
             return done
         log(f"{name}: {ckpt} was trained with other settings; training again")
     result = {**train(), "key": key}
-    _save_state(ckpt, model, result)
+    if distributed.is_main():  # under torchrun every rank holds the same weights; one writes them
+        _save_state(ckpt, model, result)
     return result
 
 
@@ -157,10 +159,11 @@ def train_rollout(model: torch.nn.Module, data: Prepared, iterations: int, log: 
     validation error at the horizon's end (mm, the benchmark's metric) is kept, and that error's curve
     over the iterations is returned with the fit."""
     params = [p for n, p in model.named_parameters() if not n.startswith("D_")]
-    train, val = data.train, data.val
+    val = data.val
+    v, u, target = (distributed.shard(t) for t in (data.train.v, data.train.u, data.train.target))
 
     def objective():
-        return rollout_loss(model, train.v, train.u, train.target) + DECAY * weight_decay(model, ("D_",))
+        return rollout_loss(model, v, u, target) + DECAY * weight_decay(model, ("D_",))
 
     def validate():
         with torch.no_grad():
@@ -174,6 +177,7 @@ def train_rollout(model: torch.nn.Module, data: Prepared, iterations: int, log: 
         on_progress=lambda i, loss: log(f"  iteration {i}: objective {loss:.4f}"),
         state_of=model.state_dict,
         restore=model.load_state_dict,
+        share=len(v) / len(data.train.v),
     )
     return {
         "iterations": fit.iterations,
@@ -196,7 +200,8 @@ def train_deepmpc(
     torch.manual_seed(seed)
     model = DeepMPC()
     metrics: dict = {}
-    v_prev, v_cur, u_next, x_next = data.pairs
+    v_prev, v_cur, u_next, x_next = (distributed.shard(t) for t in data.pairs)
+    share = len(v_prev) / len(data.pairs[0])  # this rank's part of the block pairs (all of them unless torchrun)
     progress = lambda i, loss: log(f"  iteration {i}: objective {loss:.4f}")  # noqa: E731
 
     def pretrain(which: int) -> dict:
@@ -211,7 +216,7 @@ def train_deepmpc(
             def objective():
                 return model.one_step_loss(v_prev, v_cur, u_next, x_next) + DECAY * weight_decay(model, ("D_",))
 
-        fit = lbfgs(params, objective, iterations[which - 1], on_progress=progress)
+        fit = lbfgs(params, objective, iterations[which - 1], on_progress=progress, share=share)
         return {"iterations": fit.iterations, "objective": fit.train_loss}
 
     names = {1: "unsupervised TRU pre-training", 2: "one-step prediction", 3: "warm-latent recurrent training"}

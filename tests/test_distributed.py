@@ -1,0 +1,88 @@
+"""Data-parallel training under torchrun: the ranks' summed objective and gradient are the full batch's,
+and `dlrobo cut train` under torchrun trains the same model as one process (to summation order)."""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import pytest
+import torch
+
+from dlrobo import distributed
+
+CHECK = textwrap.dedent(
+    """
+    import json, sys, torch
+    from dlrobo import distributed
+    from dlrobo_cut.model import DeepMPC, rollout_loss
+
+    rank, world = distributed.start()
+    torch.manual_seed(0)
+    model = DeepMPC()
+    g = torch.Generator().manual_seed(1)
+    v, u = torch.randn(37, 12, 60, generator=g), torch.randn(37, 12, 30, generator=g)
+    target = torch.randn(37, 5, 30, generator=g)
+    params = [p for n, p in model.named_parameters() if not n.startswith("D_")]  # what phase 3 trains
+    share = len(distributed.shard(v)) / len(v)
+    value = share * rollout_loss(model, distributed.shard(v), distributed.shard(u), distributed.shard(target))
+    value.backward()
+    total = distributed.sum_objective(value, params)
+    if rank == 0:
+        grads = [p.grad.clone() for p in params]
+        model.zero_grad()
+        full = rollout_loss(model, v, u, target)
+        full.backward()
+        gap = max(float((a - p.grad).abs().max() / (p.grad.abs().max() + 1e-12)) for a, p in zip(grads, params))
+        json.dump({"world": world, "share": share, "value": float(total), "full": float(full), "grad_gap": gap},
+                  open(sys.argv[1], "w"))
+    """
+)
+
+
+def _torchrun(*args, cwd=None):
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2", *args]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=cwd)
+
+
+def test_outside_torchrun_everything_is_a_no_op():
+    assert distributed.start() == (0, 1)
+    x = torch.arange(6.0)
+    assert distributed.shard(x) is x
+    p = torch.nn.Parameter(torch.ones(3))
+    (p * 2).sum().backward()
+    value = torch.tensor(5.0)
+    assert distributed.sum_objective(value, [p]) is value
+    assert torch.equal(p.grad, torch.full((3,), 2.0))
+    assert distributed.agree(1.5) == 1.5
+
+
+def test_two_ranks_sum_to_the_full_batch_objective_and_gradient(tmp_path):
+    script, out = tmp_path / "check.py", tmp_path / "out.json"
+    script.write_text(CHECK)
+    result = _torchrun(str(script), str(out))
+    assert result.returncode == 0, result.stderr[-2000:]
+    got = json.loads(out.read_text())
+    assert got["world"] == 2 and got["share"] == pytest.approx(19 / 37)
+    assert got["value"] == pytest.approx(got["full"], rel=1e-5)
+    assert got["grad_gap"] < 1e-4
+
+
+def test_cut_train_under_torchrun_writes_one_model_like_the_serial_one(cuts_tiny, tmp_path):
+    args = ["cut", "train", str(cuts_tiny), str(tmp_path / "serial"), "--iterations", "20"]
+    one_thread = {**os.environ, "OMP_NUM_THREADS": "1"}
+    serial = subprocess.run([sys.executable, "-m", "dlrobo", *args], capture_output=True, text=True, timeout=300,
+                            env=one_thread)  # fmt: skip
+    assert serial.returncode == 0, serial.stderr[-2000:]
+    ddp = _torchrun("-m", "dlrobo", "cut", "train", str(cuts_tiny), str(tmp_path / "ddp"), "--iterations", "20")
+    assert ddp.returncode == 0, ddp.stderr[-2000:]
+    assert "data-parallel training on 2 ranks" in ddp.stderr
+    assert ddp.stderr.count("wrote ") == 1  # rank 0 alone writes and prints
+    cards = [json.loads((tmp_path / f"{name}.json").read_text()) for name in ("serial", "ddp")]
+    assert [c["ranks"] for c in cards] == [1, 2]
+    # phase 1 after 20 L-BFGS iterations: the same objective up to summation order
+    assert cards[1]["phases"]["phase1"]["objective"] == pytest.approx(
+        cards[0]["phases"]["phase1"]["objective"], rel=1e-3
+    )
+    assert sorted(p.name for p in (tmp_path / "ddp.ckpt").iterdir()) == [f"phase{i}.safetensors" for i in (1, 2, 3)]
