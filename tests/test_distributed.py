@@ -1,5 +1,6 @@
-"""Data-parallel training under torchrun: the ranks' summed objective and gradient are the full batch's,
-and `dlrobo cut train` under torchrun trains the same model as one process (to summation order)."""
+"""Data-parallel training under torchrun: the ranks' summed objectives and gradients are the full batch's
+(cut and grasp), and `dlrobo cut train` under torchrun trains the same model as one process (to summation
+order)."""
 
 import json
 import os
@@ -17,26 +18,44 @@ CHECK = textwrap.dedent(
     import json, sys, torch
     from dlrobo import distributed
     from dlrobo_cut.model import DeepMPC, rollout_loss
+    from dlrobo_grasp.network import GraspNetwork, NetworkConfig, _share, finetune_objective
+    from dlrobo_grasp.training import UNIT_MODALITY
 
     rank, world = distributed.start()
+    g = torch.Generator().manual_seed(1)
+    found = {"world": world}
+
+    def check(name, params, part, full):
+        value = part()
+        value.backward()
+        total = distributed.sum_objective(value, params)
+        grads = [p.grad.clone() for p in params]
+        for p in params:
+            p.grad = None
+        whole = full()
+        whole.backward()
+        gap = max(float((a - p.grad).abs().max() / (p.grad.abs().max() + 1e-12)) for a, p in zip(grads, params))
+        found[name] = {"value": float(total), "full": float(whole), "grad_gap": gap}
+
     torch.manual_seed(0)
     model = DeepMPC()
-    g = torch.Generator().manual_seed(1)
     v, u = torch.randn(37, 12, 60, generator=g), torch.randn(37, 12, 30, generator=g)
     target = torch.randn(37, 5, 30, generator=g)
-    params = [p for n, p in model.named_parameters() if not n.startswith("D_")]  # what phase 3 trains
     share = len(distributed.shard(v)) / len(v)
-    value = share * rollout_loss(model, distributed.shard(v), distributed.shard(u), distributed.shard(target))
-    value.backward()
-    total = distributed.sum_objective(value, params)
+    found["share"] = share
+    params = [p for n, p in model.named_parameters() if not n.startswith("D_")]  # what phase 3 trains
+    check("cut", params,
+          lambda: share * rollout_loss(model, distributed.shard(v), distributed.shard(u), distributed.shard(target)),
+          lambda: rollout_loss(model, v, u, target))
+
+    x = torch.rand(37, len(UNIT_MODALITY), generator=g)
+    psi, y = 1 + torch.rand(37, len(UNIT_MODALITY), generator=g), (torch.rand(37, generator=g) > 0.5).float()
+    net = GraspNetwork(x.shape[1], UNIT_MODALITY, NetworkConfig(hidden=(50, 50), regulariser="group_l0_max"))
+    share, (xs, psis, ys) = _share(x, psi, y)
+    check("grasp", list(net.parameters()), lambda: finetune_objective(net, xs * psis, ys, share),
+          lambda: finetune_objective(net, x * psi, y))
     if rank == 0:
-        grads = [p.grad.clone() for p in params]
-        model.zero_grad()
-        full = rollout_loss(model, v, u, target)
-        full.backward()
-        gap = max(float((a - p.grad).abs().max() / (p.grad.abs().max() + 1e-12)) for a, p in zip(grads, params))
-        json.dump({"world": world, "share": share, "value": float(total), "full": float(full), "grad_gap": gap},
-                  open(sys.argv[1], "w"))
+        json.dump(found, open(sys.argv[1], "w"))
     """
 )
 
@@ -65,8 +84,9 @@ def test_two_ranks_sum_to_the_full_batch_objective_and_gradient(tmp_path):
     assert result.returncode == 0, result.stderr[-2000:]
     got = json.loads(out.read_text())
     assert got["world"] == 2 and got["share"] == pytest.approx(19 / 37)
-    assert got["value"] == pytest.approx(got["full"], rel=1e-5)
-    assert got["grad_gap"] < 1e-4
+    for task in ("cut", "grasp"):  # the rollout loss of phase 3; eq. 2.3 with its penalties and decay
+        assert got[task]["value"] == pytest.approx(got[task]["full"], rel=1e-5), task
+        assert got[task]["grad_gap"] < 1e-4, task
 
 
 def test_cut_train_under_torchrun_writes_one_model_like_the_serial_one(cuts_tiny, tmp_path):

@@ -289,3 +289,17 @@ def test_a_dataset_resumes_only_with_its_own_viewpoints_and_labelling(tmp_path):
     (tmp_path / "manifest.json").write_text(json.dumps({"format": gd.FORMAT, "seed": 4, "viewpoints": "varied"}))
     judge = gd.TrialJudge.for_data(tmp_path)
     assert (judge.seed, judge.viewpoints) == (4, "varied")
+
+
+def test_train_under_torchrun_writes_one_pair(tiny, tmp_path):
+    import subprocess
+    import sys
+
+    model = tmp_path / "ddp"
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2",
+           "-m", "dlrobo", "grasp", "train", str(tiny), str(model), "--iterations", "3"]  # fmt: skip
+    result = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert "data-parallel training on 2 ranks" in result.stderr and result.stderr.count("wrote ") == 1
+    card = json.loads(model.with_suffix(".json").read_text())
+    assert card["ranks"] == 2 and card["large"]["hidden"] == [200, 200]

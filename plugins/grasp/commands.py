@@ -22,19 +22,30 @@ console = Console(stderr=True)
 
 
 def train(data: Path, out: Path, regulariser: str, iterations: int, also: list[Path] | None = None) -> Path:
-    """Train the pair on `data` and the datasets `also`, their images one list in that order."""
+    """Train the pair on `data` and the datasets `also`, their images one list in that order. Under
+    torchrun (`torchrun --nproc-per-node N $(which dlrobo) grasp train ...`) the ranks share the training
+    rectangles (`dlrobo.distributed`) and rank 0 alone prints and writes."""
+    from dlrobo import distributed  # noqa: PLC0415
+
+    rank, world = distributed.start()
+    say = console.print if rank == 0 else (lambda *_: None)
     index = cornell.scan(data)
     for extra in also or []:
         index = cornell.CornellIndex(index.images + cornell.scan(extra).images)
     start = time.perf_counter()
     labelled = load_cases(index)
     cases = labelled.capped()
-    console.print(
+    say(
         f"{len(labelled.labels)} rectangles from {len(index.images)} images, training on {len(cases.labels)} "
         f"({int(cases.labels.sum())} positive; at most {TRAIN_PER_LABEL} per label and image); "
         f"skipped {labelled.skipped_nan} NaN rectangles and {labelled.skipped_images} unreadable images"
     )
+    if world > 1:
+        say(f"data-parallel training on {world} ranks (torchrun)")
     pair = train_pair(cases, regulariser=regulariser, iterations=iterations)
+    if rank != 0:
+        distributed.barrier()  # rank 0 writes the pair
+        return Path(out)
     card = {
         "command": command_line(),
         "data": [str(d) for d in (data, *(also or []))],
@@ -43,9 +54,11 @@ def train(data: Path, out: Path, regulariser: str, iterations: int, also: list[P
         "cases": int(len(cases.labels)),
         "positives": int(cases.labels.sum()),
         "train_seconds": time.perf_counter() - start,
+        "ranks": world,
     }
     path = pair.save(out, card)
     console.print(f"wrote {path} (+ .json card)")
+    distributed.barrier()
     return path
 
 

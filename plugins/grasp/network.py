@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from dlrobo import distributed
 from dlrobo_grasp import regularizers as reg
 
 REGULARISERS = ("l1", "group_p_norm", "group_max", "group_l0_max", "separate")
@@ -90,6 +91,9 @@ class GraspNetwork(nn.Module):
 
 
 def _lbfgs(params: list[nn.Parameter], objective, iterations: int) -> list[float]:
+    """Full-batch L-BFGS; under torchrun `objective` is this rank's part, and the ranks' parts of the
+    objective and gradient are summed before every use (`dlrobo.distributed`)."""
+    distributed.broadcast_parameters(params)
     opt = torch.optim.LBFGS(params, max_iter=iterations, history_size=20, line_search_fn="strong_wolfe")
     trace: list[float] = []
 
@@ -97,6 +101,7 @@ def _lbfgs(params: list[nn.Parameter], objective, iterations: int) -> list[float
         opt.zero_grad()
         loss = objective()
         loss.backward()
+        loss = distributed.sum_objective(loss, params)
         trace.append(loss.item())
         return loss
 
@@ -112,15 +117,30 @@ def sae_objective(w, b, c, inputs, target, weight, sparsity, penalty):
     return err + sparsity * h.sum() + penalty()
 
 
+def _share(*tensors: torch.Tensor) -> tuple[float, list[torch.Tensor]]:
+    """This rank's cases under torchrun (all of them otherwise) and their fraction: each rank's objective
+    is its cases' sum plus that fraction of the weight penalties, so the ranks' objectives sum to eq. 2.3's."""
+    parts = [distributed.shard(t) for t in tensors]
+    return len(parts[0]) / len(tensors[0]), parts
+
+
 def pretrain(net: GraspNetwork, x: torch.Tensor, psi: torch.Tensor) -> dict[str, list[float]]:
     """Phase 1: layer-wise sparse auto-encoders. Returns each layer's objective trace."""
     c = net.config
+    share, (x, psi) = _share(x, psi)
     decoder1 = nn.Parameter(torch.zeros(x.shape[1]))
     scaled = x * psi
     trace1 = _lbfgs(
         [net.w1, net.b1, decoder1],
         lambda: sae_objective(
-            net.w1 * net.w1_mask, net.b1, decoder1, scaled, x, psi, c.sparsity, net.first_layer_penalty
+            net.w1 * net.w1_mask,
+            net.b1,
+            decoder1,
+            scaled,
+            x,
+            psi,
+            c.sparsity,
+            lambda: share * net.first_layer_penalty(),
         ),
         c.pretrain_iterations,
     )
@@ -130,21 +150,27 @@ def pretrain(net: GraspNetwork, x: torch.Tensor, psi: torch.Tensor) -> dict[str,
     ones = torch.ones_like(h1)
     trace2 = _lbfgs(
         [net.w2, net.b2, decoder2],
-        lambda: sae_objective(net.w2, net.b2, decoder2, h1, h1, ones, c.sparsity, lambda: c.l1_beta * reg.l1(net.w2)),
+        lambda: sae_objective(
+            net.w2, net.b2, decoder2, h1, h1, ones, c.sparsity, lambda: share * c.l1_beta * reg.l1(net.w2)
+        ),
         c.pretrain_iterations,
     )
     return {"layer1": trace1, "layer2": trace2}
 
 
-def finetune_objective(net: GraspNetwork, scaled: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+def finetune_objective(net: GraspNetwork, scaled: torch.Tensor, y: torch.Tensor, share: float = 1.0) -> torch.Tensor:
     """Eq. 2.3 as a loss: negative log-likelihood summed over cases + beta_1 f(W1) + beta_2 f(W2), and a
-    weight decay of (cases x finetune_decay) as in the original code."""
+    weight decay of (cases x finetune_decay) as in the original code; `share` weights the penalties when
+    `scaled` holds one rank's part of the cases (the decay's case count is then that part's)."""
     nll = nn.functional.binary_cross_entropy_with_logits(net(scaled), y, reduction="sum")
     decay = net.config.finetune_decay * y.shape[0] * sum((p**2).sum() for p in (net.w1, net.w2, net.w3))
-    return nll + net.first_layer_penalty() + net.config.l1_beta * reg.l1(net.w2) + decay
+    return nll + share * (net.first_layer_penalty() + net.config.l1_beta * reg.l1(net.w2)) + decay
 
 
 def finetune(net: GraspNetwork, x: torch.Tensor, psi: torch.Tensor, y: torch.Tensor) -> list[float]:
     """Phase 2: supervised back-propagation through the whole network."""
+    share, (x, psi, y) = _share(x, psi, y)
     scaled = x * psi
-    return _lbfgs(list(net.parameters()), lambda: finetune_objective(net, scaled, y), net.config.finetune_iterations)
+    return _lbfgs(
+        list(net.parameters()), lambda: finetune_objective(net, scaled, y, share), net.config.finetune_iterations
+    )
