@@ -67,6 +67,9 @@ def test_eval_writes_every_row_of_table_3_1(app, cuts_tiny, tmp_path):
     assert (results / "cut-prediction.png").stat().st_size > 1000
     assert "| DeepMPC |" in (results / "cut-prediction.md").read_text()
     assert json.loads((tmp_path / "t.json").read_text())["rows"][0]["name"] == "Linear state-space"
+    gp = next(r for r in table["rows"] if r["name"] == "Gaussian process")
+    assert gp["kernel"]["rbf_length_scale"] in (1.5, 2.0, 3.0) and gp["kernel"]["noise"] in (0.01, 0.03, 0.1)
+    assert f"RBF length scale {gp['kernel']['rbf_length_scale']}" in (results / "cut-prediction.md").read_text()
 
 
 def test_eval_with_the_deep_models_side_by_side_gives_the_serial_table(app, cuts_tiny, tmp_path):

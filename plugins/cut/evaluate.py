@@ -166,6 +166,11 @@ def run(data: Prepared, work: Path, iterations: int = 600, seed: int = 0, log=pr
     gp = GaussianProcess(seed=seed).fit(x_pairs, y_pairs, val_error)
     log(f"Gaussian process: length scale {gp.length_scale}, noise {gp.noise} (chosen on validation)")
     block_model("Gaussian process", gp)
+    rows["Gaussian process"]["kernel"] = {
+        "rbf_length_scale": gp.length_scale,
+        "noise": gp.noise,
+        "pairs": len(gp.model.X_train_),
+    }
 
     def deep(name: str, model: torch.nn.Module) -> None:
         with torch.no_grad():

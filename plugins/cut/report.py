@@ -42,6 +42,7 @@ def markdown(table: dict) -> str:
         f"- DeepMPC vs its randomly initialised self: {100 * (1 - ours['mean_mm'] / random_init['mean_mm']):.0f}% "
         "lower (thesis 36%).",
         f"- Lowest upper bound of the 95% interval: {lowest_high['name']} ({lowest_high['ci95_high_mm']:.2f} mm).",
+        *_gp_kernel(table),
         "",
         *_by_setting(table),
         f"Every deep model had {table.get('iterations', '?')} L-BFGS iterations (DeepMPC: per phase). The right",
@@ -52,6 +53,16 @@ def markdown(table: dict) -> str:
         "",
     ]
     return "\n".join(lines)
+
+
+def _gp_kernel(table: dict) -> list[str]:
+    kernel = next((r.get("kernel") for r in table["rows"] if r["name"] == "Gaussian process"), None)
+    if not kernel:
+        return []
+    return [
+        f"- Gaussian process: RBF length scale {kernel['rbf_length_scale']}, noise {kernel['noise']} (of each "
+        f"output's deviation), over {kernel['pairs']} training pairs; chosen on the validation windows' rollouts."
+    ]
 
 
 def _by_setting(table: dict) -> list[str]:
