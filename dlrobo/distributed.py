@@ -16,6 +16,8 @@ import os
 
 import torch
 
+from dlrobo.errors import BadInputError
+
 
 def start() -> tuple[int, int]:
     """(rank, world size); joins torchrun's process group on first call when torchrun started us."""
@@ -41,6 +43,8 @@ def is_main() -> bool:
 def shard(x: torch.Tensor) -> torch.Tensor:
     """This rank's share of the examples along the first axis (every world-size-th, from the rank)."""
     rank, world = rank_and_world()
+    if world > max(1, len(x)):
+        raise BadInputError(f"{len(x)} training examples cannot be shared by {world} ranks; start fewer")
     return x if world == 1 else x[rank::world]
 
 
