@@ -18,7 +18,7 @@ CHECK = textwrap.dedent(
     import json, sys, torch
     from dlrobo import distributed
     from dlrobo_cut.model import DeepMPC, rollout_loss
-    from dlrobo_grasp.network import GraspNetwork, NetworkConfig, _share, finetune_objective
+    from dlrobo_grasp.network import GraspNetwork, NetworkConfig, _share, finetune_objective, sae_objective
     from dlrobo_grasp.training import UNIT_MODALITY
 
     rank, world = distributed.start()
@@ -26,6 +26,8 @@ CHECK = textwrap.dedent(
     found = {"world": world}
 
     def check(name, params, part, full):
+        for p in params:
+            p.grad = None
         value = part()
         value.backward()
         total = distributed.sum_objective(value, params)
@@ -54,6 +56,11 @@ CHECK = textwrap.dedent(
     share, (xs, psis, ys) = _share(x, psi, y)
     check("grasp", list(net.parameters()), lambda: finetune_objective(net, xs * psis, ys, share),
           lambda: finetune_objective(net, x * psi, y))
+    dec = torch.nn.Parameter(torch.zeros(x.shape[1]))
+    w = lambda: net.w1 * net.w1_mask
+    check("grasp_sae", [net.w1, net.b1, dec],
+          lambda: sae_objective(w(), net.b1, dec, xs * psis, xs, psis, 0.1, lambda: share * net.first_layer_penalty()),
+          lambda: sae_objective(w(), net.b1, dec, x * psi, x, psi, 0.1, net.first_layer_penalty))
     if rank == 0:
         json.dump(found, open(sys.argv[1], "w"))
     """
@@ -84,7 +91,7 @@ def test_two_ranks_sum_to_the_full_batch_objective_and_gradient(tmp_path):
     assert result.returncode == 0, result.stderr[-2000:]
     got = json.loads(out.read_text())
     assert got["world"] == 2 and got["share"] == pytest.approx(19 / 37)
-    for task in ("cut", "grasp"):  # the rollout loss of phase 3; eq. 2.3 with its penalties and decay
+    for task in ("cut", "grasp", "grasp_sae"):  # phase 3's rollout loss; eq. 2.3; eqs. 2.2 / 2.4
         assert got[task]["value"] == pytest.approx(got[task]["full"], rel=1e-5), task
         assert got[task]["grad_gap"] < 1e-4, task
 
