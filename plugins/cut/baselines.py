@@ -6,7 +6,7 @@ horizon with their own predictions fed back, as the deep models are:
   GMM-linear           a Gaussian mixture over (input, output), predicting its conditional mean (a
                        mixture of local linear models; 8 full-covariance components)
   5-NN                 scikit-learn k-nearest-neighbour regression, k = 5 (the thesis's best)
-  Gaussian process     scikit-learn GP, RBF kernel, on 8000 of the block pairs (length scale and noise
+  Gaussian process     scikit-learn GP, RBF kernel, on 16 000 of the block pairs (length scale and noise
                        chosen on the validation windows)
 ARMAX (statsmodels SARIMAX) works on the 100 Hz series: per axis, the per-sample displacement is
 ARMA(2, 1) with the three forces as exogenous inputs, fitted on training cuts, filtered over a window's
@@ -118,7 +118,9 @@ class GaussianProcess:
     LENGTH_SCALES = (1.5, 2.0, 3.0)
     NOISES = (0.01, 0.03, 0.1)  # noise standard deviation, in units of each output's standard deviation
 
-    def __init__(self, samples: int = 8000, seed: int = 0) -> None:
+    # An exact GP's memory grows with the square of its pairs: 16 000 of the shipped split's 36 000 peak at
+    # 6.8 GB (8000 gave 3.99 mm on seed 0, 16 000 3.71; the thesis's GP used all of its data)
+    def __init__(self, samples: int = 16000, seed: int = 0) -> None:
         self.samples, self.seed = samples, seed
 
     def fit(self, x: np.ndarray, y: np.ndarray, val: Callable[[object], float]) -> GaussianProcess:
