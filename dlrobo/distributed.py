@@ -48,6 +48,13 @@ def shard(x: torch.Tensor) -> torch.Tensor:
     return x if world == 1 else x[rank::world]
 
 
+def share(*tensors: torch.Tensor) -> tuple[float, list[torch.Tensor]]:
+    """This rank's part of each tensor (`shard`) and the fraction of the examples it holds (1.0 without
+    torchrun): the weight by which a rank's per-example mean, or its share of a penalty, enters the sum."""
+    parts = [shard(t) for t in tensors]
+    return len(parts[0]) / len(tensors[0]), parts
+
+
 def broadcast_parameters(params: list[torch.Tensor]) -> None:
     """Rank 0's values of `params` on every rank (as DistributedDataParallel does at construction)."""
     import torch.distributed as dist  # noqa: PLC0415

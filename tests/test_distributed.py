@@ -18,7 +18,7 @@ CHECK = textwrap.dedent(
     import json, sys, torch
     from dlrobo import distributed
     from dlrobo_cut.model import DeepMPC, rollout_loss
-    from dlrobo_grasp.network import GraspNetwork, NetworkConfig, _share, finetune_objective, sae_objective
+    from dlrobo_grasp.network import GraspNetwork, NetworkConfig, finetune_objective, sae_objective
     from dlrobo_grasp.training import UNIT_MODALITY
 
     rank, world = distributed.start()
@@ -53,7 +53,7 @@ CHECK = textwrap.dedent(
     x = torch.rand(37, len(UNIT_MODALITY), generator=g)
     psi, y = 1 + torch.rand(37, len(UNIT_MODALITY), generator=g), (torch.rand(37, generator=g) > 0.5).float()
     net = GraspNetwork(x.shape[1], UNIT_MODALITY, NetworkConfig(hidden=(50, 50), regulariser="group_l0_max"))
-    share, (xs, psis, ys) = _share(x, psi, y)
+    share, (xs, psis, ys) = distributed.share(x, psi, y)
     check("grasp", list(net.parameters()), lambda: finetune_objective(net, xs * psis, ys, share),
           lambda: finetune_objective(net, x * psi, y))
     dec = torch.nn.Parameter(torch.zeros(x.shape[1]))

@@ -160,7 +160,7 @@ def train_rollout(model: torch.nn.Module, data: Prepared, iterations: int, log: 
     over the iterations is returned with the fit."""
     params = [p for n, p in model.named_parameters() if not n.startswith("D_")]
     val = data.val
-    v, u, target = (distributed.shard(t) for t in (data.train.v, data.train.u, data.train.target))
+    share, (v, u, target) = distributed.share(data.train.v, data.train.u, data.train.target)
 
     def objective():
         return rollout_loss(model, v, u, target) + DECAY * weight_decay(model, ("D_",))
@@ -177,7 +177,7 @@ def train_rollout(model: torch.nn.Module, data: Prepared, iterations: int, log: 
         on_progress=lambda i, loss: log(f"  iteration {i}: objective {loss:.4f}"),
         state_of=model.state_dict,
         restore=model.load_state_dict,
-        share=len(v) / len(data.train.v),
+        share=share,
     )
     return {
         "iterations": fit.iterations,
@@ -200,8 +200,7 @@ def train_deepmpc(
     torch.manual_seed(seed)
     model = DeepMPC()
     metrics: dict = {}
-    v_prev, v_cur, u_next, x_next = (distributed.shard(t) for t in data.pairs)
-    share = len(v_prev) / len(data.pairs[0])  # this rank's part of the block pairs (all of them unless torchrun)
+    share, (v_prev, v_cur, u_next, x_next) = distributed.share(*data.pairs)  # all of them unless torchrun
     progress = lambda i, loss: log(f"  iteration {i}: objective {loss:.4f}")  # noqa: E731
 
     def pretrain(which: int) -> dict:

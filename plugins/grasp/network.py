@@ -117,17 +117,10 @@ def sae_objective(w, b, c, inputs, target, weight, sparsity, penalty):
     return err + sparsity * h.sum() + penalty()
 
 
-def _share(*tensors: torch.Tensor) -> tuple[float, list[torch.Tensor]]:
-    """This rank's cases under torchrun (all of them otherwise) and their fraction: each rank's objective
-    is its cases' sum plus that fraction of the weight penalties, so the ranks' objectives sum to eq. 2.3's."""
-    parts = [distributed.shard(t) for t in tensors]
-    return len(parts[0]) / len(tensors[0]), parts
-
-
 def pretrain(net: GraspNetwork, x: torch.Tensor, psi: torch.Tensor) -> dict[str, list[float]]:
     """Phase 1: layer-wise sparse auto-encoders. Returns each layer's objective trace."""
     c = net.config
-    share, (x, psi) = _share(x, psi)
+    share, (x, psi) = distributed.share(x, psi)
     decoder1 = nn.Parameter(torch.zeros(x.shape[1]))
     scaled = x * psi
     trace1 = _lbfgs(
@@ -169,7 +162,7 @@ def finetune_objective(net: GraspNetwork, scaled: torch.Tensor, y: torch.Tensor,
 
 def finetune(net: GraspNetwork, x: torch.Tensor, psi: torch.Tensor, y: torch.Tensor) -> list[float]:
     """Phase 2: supervised back-propagation through the whole network."""
-    share, (x, psi, y) = _share(x, psi, y)
+    share, (x, psi, y) = distributed.share(x, psi, y)
     scaled = x * psi
     return _lbfgs(
         list(net.parameters()), lambda: finetune_objective(net, scaled, y, share), net.config.finetune_iterations
