@@ -100,7 +100,7 @@ def _reference_run(weights, threshold, leak, floor, n_axons, q, ticks):
     """Eq. 4.1 tick by tick in plain Python integers (dense weights, every source scanned)."""
     n = len(threshold)
     z, spiked, phase = [0] * n, [False] * n, [0] * n_axons
-    counts, events, trace = [0] * n, 0, []
+    counts, events, trace, axon_spikes = [0] * n, 0, [], 0
     for _ in range(ticks):
         sources = []
         for a in range(n_axons):
@@ -108,6 +108,7 @@ def _reference_run(weights, threshold, leak, floor, n_axons, q, ticks):
             if phase[a] >= 256:
                 phase[a] -= 256
                 sources.append(a)
+        axon_spikes += len(sources)
         sources += [n_axons + j for j in range(n) if spiked[j]]
         acc = [0] * n
         for src in sources:
@@ -121,18 +122,19 @@ def _reference_run(weights, threshold, leak, floor, n_axons, q, ticks):
             z[i] = 0 if spiked[i] else max(v, floor[i])
             counts[i] += spiked[i]
         trace.append(list(z))
-    return counts, events, trace
+    return counts, events, trace, axon_spikes
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_random_networks_match_a_plain_reference_of_eq_4_1(seed):
-    # axons with no, one (the branch-free path) and several targets; excitatory and inhibitory recurrence
+    # axons with no, one (the branch-free path, several sharing a target) and several targets, excitatory
+    # and inhibitory; excitatory and inhibitory recurrence
     rng = np.random.default_rng(seed)
-    n, n_axons, ticks = 12, 9, 60
+    n, n_axons, ticks = 12, 24, 60
     weights = np.zeros((n, n_axons + n), np.int64)
     for a in range(n_axons):
         targets = rng.choice(n, size=a % 4, replace=False)
-        weights[targets, a] = rng.integers(1, 40, targets.size)
+        weights[targets, a] = rng.integers(-20, 40, targets.size)
     recurrent = rng.random((n, n)) < 0.3
     weights[:, n_axons:][recurrent] = rng.integers(-30, 30, recurrent.sum())
     weights[:, n_axons:] = np.where(np.eye(n, dtype=bool), 0, weights[:, n_axons:])
@@ -143,9 +145,10 @@ def test_random_networks_match_a_plain_reference_of_eq_4_1(seed):
     network = SpikingNetwork(n_axons, threshold, leak, sp.csc_matrix(weights), floor=floor)
     run = run_network(network, rates, ticks, record=np.arange(n), spec=ChipSpec(cardinality=n + n_axons))
     q = rates_to_phase_steps(rates).tolist()
-    counts, events, trace = _reference_run(weights.tolist(), threshold.tolist(), leak.tolist(), floor.tolist(),
-                                           n_axons, q, ticks)  # fmt: skip
+    counts, events, trace, axon_spikes = _reference_run(weights.tolist(), threshold.tolist(), leak.tolist(),
+                                                        floor.tolist(), n_axons, q, ticks)  # fmt: skip
     assert run.spike_counts.tolist() == counts and run.synaptic_events == events
+    assert run.axon_spikes == axon_spikes
     assert run.potentials.tolist() == trace
 
 

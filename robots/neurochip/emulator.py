@@ -8,9 +8,12 @@ Each tick t, for every neuron i (integer arithmetic throughout):
 
 Input axons are rate coded (eq. 4.2) with a deterministic integer phase accumulator: an axon with
 rate q / Q spikes exactly q times in every Q ticks, evenly spread. Spike delivery is event driven
-(only the fan-out of the axons and neurons that spiked is touched). The neuron update is a branch-free
-serial pass over 32-bit state, followed by a pass that lists the neurons that fired (a parallel loop was
-no faster on 2 cores: the per-tick thread hand-off costs what it saves).
+(only the fan-out of the axons and neurons that spiked is touched). Axons with one target (a feature
+axon of one psi unit) are kept apart, ordered by their target, with their phase, step, target and weight
+side by side, and add `weight * spike` without a branch; integer sums do not depend on the order, so
+this changes no potential. The neuron update is a branch-free serial pass over 32-bit state, followed by
+a pass that lists the neurons that fired (a parallel loop was no faster on 2 cores: the per-tick thread
+hand-off costs what it saves).
 
 Energy model: every spike (neuron or input axon) costs `pj_per_spike` (45 pJ on the cited chip).
 """
@@ -75,30 +78,43 @@ def _deliver(acc, ptr, idx, w, source):
 
 
 @numba.njit(cache=True)
-def _run(ticks, count_from, z, thr, leak, floor, ptr, idx, w, q, resolution, rec, pot_trace, spk_trace):
-    n_axons = q.shape[0]
+def _run(ticks, count_from, z, thr, leak, floor, ptr, idx, w, resolution, rec, pot_trace, spk_trace, one, other):
+    """`one`: (step, target, weight) of the one-target axons, ordered by target; `other`: (axon, step) of
+    the rest (no target or several). Phases start at zero."""
+    one_q, one_target, one_w = one
+    other_axon, other_q = other
+    n_axons = ptr.shape[0] - 1 - z.shape[0]
     n = z.shape[0]
     acc = np.zeros(n, np.int32)
     spiked = np.zeros(n, np.bool_)  # S_t, kept for the recorded neurons' traces
     fired = np.empty(n, np.int64)  # the neurons of S_t, so that delivery touches only those
     n_fired = 0
     counts = np.zeros(n, np.int32)
-    phase = np.zeros(n_axons, np.int64)
+    one_phase = np.zeros(one_q.shape[0], np.int32)
+    one_in = np.zeros(one_q.shape[0], np.int32)
+    other_phase = np.zeros(other_q.shape[0], np.int32)
     axon_spikes = 0
     neuron_spikes = 0
     events = 0
     for t in range(ticks):
-        for a in range(n_axons):  # Y_t of the input axons
-            p = phase[a] + q[a]
+        one_spikes = 0
+        for j in range(one_q.shape[0]):  # Y_t of the one-target axons, without a branch: it vectorises
+            p = one_phase[j] + one_q[j]
+            spike = np.int32(p >= resolution)
+            one_phase[j] = p - resolution * spike
+            one_spikes += spike
+            one_in[j] = one_w[j] * spike
+        for j in range(one_q.shape[0]):  # ... and their inputs, added in the order of their targets
+            acc[one_target[j]] += one_in[j]
+        axon_spikes += one_spikes
+        events += one_spikes
+        for j in range(other_q.shape[0]):  # Y_t of the other axons
+            p = other_phase[j] + other_q[j]
             spike = p >= resolution
-            phase[a] = p - resolution * spike
-            axon_spikes += spike
-            k0 = ptr[a]
-            if ptr[a + 1] - k0 == 1:  # one target (a feature axon of one psi unit): add w * spike, no branch
-                acc[idx[k0]] += w[k0] * spike
-                events += spike
-            elif spike:
-                events += _deliver(acc, ptr, idx, w, a)
+            other_phase[j] = p - resolution * spike
+            if spike:
+                axon_spikes += 1
+                events += _deliver(acc, ptr, idx, w, other_axon[j])
         for f in range(n_fired):  # Y_t of the neurons (S_t, fired last tick)
             events += _deliver(acc, ptr, idx, w, n_axons + fired[f])
         count = t >= count_from
@@ -161,6 +177,12 @@ def run_network(
     pot = np.zeros((ticks, rec.size), np.int64)
     spk = np.zeros((ticks, rec.size), np.bool_)
     w = net.weights
+    ptr, idx, data = w.indptr.astype(np.int64), w.indices.astype(np.int64), w.data.astype(np.int32)
+    q = rates_to_phase_steps(axon_rates).astype(np.int32)
+    fan_out = np.diff(ptr[: net.n_axons + 1])
+    single = np.flatnonzero(fan_out == 1)
+    single = single[np.argsort(idx[ptr[single]], kind="stable")]  # by target: the adds walk acc in order
+    rest = np.flatnonzero(fan_out != 1)
     counts, neuron_spikes, axon_spikes, events = _run(
         ticks,
         count_from,
@@ -168,14 +190,15 @@ def run_network(
         net.threshold.astype(np.int32),
         net.leak.astype(np.int32),
         floor,
-        w.indptr.astype(np.int64),
-        w.indices.astype(np.int64),
-        w.data.astype(np.int32),
-        rates_to_phase_steps(axon_rates),
+        ptr,
+        idx,
+        data,
         RATE_RESOLUTION,
         rec,
         pot,
         spk,
+        (q[single], idx[ptr[single]], data[ptr[single]]),
+        (rest, q[rest]),
     )
     energy = (neuron_spikes + axon_spikes) * spec.pj_per_spike * 1e-12
     return SpikingRun(
