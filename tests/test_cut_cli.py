@@ -150,3 +150,22 @@ def test_optimiser_probe_example_trains_on_the_eval_split(cuts_tiny, tmp_path):
     assert set(last) - {"mean_mm"} <= {"fixed", "random", "tuned"}
     bad = subprocess.run([sys.executable, str(script), str(tmp_path / "none")], capture_output=True, text=True)
     assert bad.returncode == 2 and "not found" in bad.stderr
+
+
+def test_optimiser_probe_example_with_the_material_oracle(cuts_tiny, tmp_path):
+    script = Path(__file__).resolve().parents[1] / "examples" / "cut_optimiser_probe.py"
+    curves = {}
+    for material in ("blank", "true"):
+        out = tmp_path / f"{material}.json"
+        done = subprocess.run([sys.executable, str(script), str(cuts_tiny), "--epochs", "5", "--hidden", "16",
+                               "--material", material, "--json", str(out)], capture_output=True, text=True,
+                              timeout=600)  # fmt: skip
+        assert done.returncode == 0, done.stderr
+        probe = json.loads(out.read_text())
+        assert probe["material"] == material
+        curves[material] = [p["train"]["mean_mm"] for p in probe["curve"]]
+        assert curves[material][-1] < curves[material][0]
+    assert curves["blank"] != curves["true"]  # the one-hot inputs reach the predictions
+    bad = subprocess.run([sys.executable, str(script), str(cuts_tiny), "--model", "deepmpc", "--material", "true"],
+                         capture_output=True, text=True)  # fmt: skip
+    assert bad.returncode == 2 and "recurrent" in bad.stderr
