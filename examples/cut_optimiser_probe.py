@@ -34,11 +34,11 @@ from dlrobo_cut.training import absolute, errors_mm, prepare
 BATCH = 256
 
 
-class MaterialInput(RecurrentDeep):
+class MaterialInput(torch.nn.Module):
     """RecurrentDeep with extra inputs `c` (W, n_c), the same at every block, to both of its layers."""
 
     def __init__(self, n_h: int, n_c: int) -> None:
-        torch.nn.Module.__init__(self)
+        super().__init__()
         self.W_in, self.W_hh = _linear(N_V + n_c, n_h), _linear(n_h, n_h, bias=False, gain=0.5)
         self.W_2, self.W_o = _linear(n_h + N_U + n_c, n_h), _linear(n_h, N_X, gain=0.5)
         self.c = torch.zeros(0, n_c)
