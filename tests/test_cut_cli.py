@@ -78,7 +78,9 @@ def test_eval_with_the_deep_models_side_by_side_gives_the_serial_table(app, cuts
     for name, extra in (("serial", []), ("parallel", ["--workers", "2"])):
         args = ["cut", "eval", "--data", str(cuts_tiny), "--work", str(tmp_path / f"work-{name}"),
                 "--results", str(tmp_path / name), "--iterations", "3", *extra]  # fmt: skip
-        torch.set_num_threads(1 if name == "serial" else 2)  # one thread per model in both runs
+        # one thread per model in both runs (the workers get the main process's threads // workers), and one
+        # for the main process's own baselines too: the GP's torch Cholesky sums in an order set by the threads
+        torch.set_num_threads(1)
         try:
             result = runner.invoke(app, args)
         finally:

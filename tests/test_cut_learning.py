@@ -209,15 +209,34 @@ def test_gaussian_process_keeps_the_kernel_its_validation_rollouts_prefer():
     y = np.stack([np.sin(x[:, 0]), x[:, 1] * x[:, 2]], 1)
     tried = []
 
-    def val(model):  # prefers the grid's middle kernel; records every one tried
-        kernel = model.model.kernel
-        tried.append((kernel.length_scale, model.model.alpha))
-        return abs(kernel.length_scale - 2.0) + abs(model.model.alpha - 0.03**2)
+    def val(model):  # prefers the grid's middle kernel; records every one tried, and scores it as it predicts
+        tried.append((model.length_scale, model.noise, model.predict(x[:5]).copy()))
+        return abs(model.length_scale - 2.0) + abs(model.noise - 0.03)
 
     gp = GaussianProcess(samples=200, seed=0).fit(x, y, val)
     assert len(tried) == len(GaussianProcess.LENGTH_SCALES) * len(GaussianProcess.NOISES)
     assert (gp.length_scale, gp.noise) == (2.0, 0.03)
-    assert len(gp.model.X_train_) == 200
+    chosen = [p for ls, noise, p in tried if (ls, noise) == (2.0, 0.03)][0]
+    np.testing.assert_array_equal(gp.predict(x[:5]), chosen)  # the chosen kernel's own weights are kept
+    assert gp.pairs == 200
     x_new = rng.normal(size=(50, 4)) * 0.5
     truth = np.stack([np.sin(x_new[:, 0]), x_new[:, 1] * x_new[:, 2]], 1)
     assert np.abs(gp.predict(x_new) - truth).mean() < 0.1
+
+
+def test_gaussian_process_posterior_mean_equals_scikit_learns():
+    from sklearn.gaussian_process import GaussianProcessRegressor
+    from sklearn.gaussian_process.kernels import RBF
+
+    from dlrobo_cut.baselines import GaussianProcess
+
+    rng = np.random.default_rng(1)
+    x = rng.normal(size=(400, 6))
+    y = np.stack([np.sin(x[:, 0]) * 3 + 1, x[:, 1] * x[:, 2], np.zeros(400)], 1)  # a constant output too
+    gp = GaussianProcess(samples=300, seed=0).fit(x, y, lambda model: abs(model.length_scale - 1.5) + model.noise)
+    assert (gp.length_scale, gp.noise) == (1.5, 0.01)
+    pick = np.random.default_rng(0).choice(len(x), size=300, replace=False)  # the subsample fit() draws
+    reference = GaussianProcessRegressor(RBF(1.5, "fixed"), alpha=0.01**2, optimizer=None, normalize_y=True)
+    reference.fit(x[pick], y[pick])
+    x_new = rng.normal(size=(50, 6))
+    np.testing.assert_allclose(gp.predict(x_new), reference.predict(x_new), rtol=0, atol=1e-8)

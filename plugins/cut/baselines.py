@@ -6,8 +6,8 @@ horizon with their own predictions fed back, as the deep models are:
   GMM-linear           a Gaussian mixture over (input, output), predicting its conditional mean (a
                        mixture of local linear models; 8 full-covariance components)
   5-NN                 scikit-learn k-nearest-neighbour regression, k = 5 (the thesis's best)
-  Gaussian process     scikit-learn GP, RBF kernel, on 16 000 of the block pairs (length scale and noise
-                       chosen on the validation windows)
+  Gaussian process     exact GP regression (torch), RBF kernel, on 16 000 of the block pairs (length
+                       scale and noise chosen on the validation windows)
 ARMAX (statsmodels SARIMAX) works on the 100 Hz series: per axis, the per-sample displacement is
 ARMA(2, 1) with the three forces as exogenous inputs, fitted on training cuts, filtered over a window's
 0.7 s of past and forecast over its 0.5 s of known future forces. The Y axis is held by the robot's
@@ -105,45 +105,74 @@ class GMMLinear:
 
 
 class GaussianProcess:
-    """Exact GP regression (scikit-learn) on a random subsample of the block pairs: an RBF kernel of unit
-    amplitude over the scaled features, targets normalised per output, and the length scale and noise
-    chosen on the validation rollouts from a small grid (as the linear model's ridge penalty is).
+    """Exact GP regression on a random subsample of the block pairs: an RBF kernel of unit amplitude over
+    the scaled features, targets normalised per output, and the length scale and noise chosen on the
+    validation rollouts from a small grid (as the linear model's ridge penalty is).
 
     Not by the marginal likelihood: maximising it picks a near-noiseless kernel with a longer length scale
     and a large amplitude (noise at its lower bound, amplitude 4 to 316 for per-output-normalised targets),
     which fits one step well and diverges when its own predictions are fed back: 9 to 75 mm at 0.5 s
     across splits, against about 4 mm for the validation-chosen kernel (docs/notes/cut.md).
+
+    The posterior mean is k(x, X) (K + noise^2 I)^-1 y, with the Cholesky factor from torch (float64).
+    scikit-learn's GaussianProcessRegressor computes the same mean, but it builds the kernel matrix and
+    factors it twice per fit (once more for the log marginal likelihood it stores), 107 s per kernel and
+    noise at 16 000 pairs on this machine against 32 s here, and the OpenBLAS that numpy and scipy ship
+    (0.3.31) crashes the process (SIGSEGV in its threaded dpotrf) on a matrix of that size with two
+    threads. Here the kernel matrix of a length scale is built once and shared by its noise levels.
     """
 
     LENGTH_SCALES = (1.5, 2.0, 3.0)
     NOISES = (0.01, 0.03, 0.1)  # noise standard deviation, in units of each output's standard deviation
 
-    # An exact GP's memory grows with the square of its pairs: 16 000 of the shipped split's 36 000 peak at
-    # 6.8 GB (8000 gave 3.99 mm on seed 0, 16 000 3.71; the thesis's GP used all of its data)
+    # An exact GP's memory grows with the square of its pairs: 16 000 of the shipped split's 36 000 need two
+    # 2 GB matrices (8000 gave 3.99 mm on seed 0, 16 000 3.71; the thesis's GP used all of its data)
     def __init__(self, samples: int = 16000, seed: int = 0) -> None:
         self.samples, self.seed = samples, seed
 
     def fit(self, x: np.ndarray, y: np.ndarray, val: Callable[[object], float]) -> GaussianProcess:
-        from sklearn.gaussian_process import GaussianProcessRegressor  # noqa: PLC0415
-        from sklearn.gaussian_process.kernels import RBF  # noqa: PLC0415
+        import torch  # noqa: PLC0415
 
         rng = np.random.default_rng(self.seed)
         pick = rng.choice(len(x), size=min(self.samples, len(x)), replace=False)
+        self.x_train = torch.from_numpy(np.asarray(x[pick], np.float64))
+        y_train = np.asarray(y[pick], np.float64)
+        self.y_mean, self.y_std = y_train.mean(0), y_train.std(0)
+        self.y_std[self.y_std == 0] = 1.0
+        targets = torch.from_numpy((y_train - self.y_mean) / self.y_std)
         best = None
         for length in self.LENGTH_SCALES:
+            kernel = self._kernel(self.x_train, length)
             for noise in self.NOISES:
-                self.model = GaussianProcessRegressor(
-                    RBF(length, "fixed"), alpha=noise**2, optimizer=None, normalize_y=True
-                ).fit(x[pick], y[pick])
+                factor = kernel.clone()
+                factor.diagonal().add_(noise**2)
+                torch.linalg.cholesky(factor, out=factor)
+                self.weights = torch.cholesky_solve(targets, factor)
+                del factor
+                self.length_scale, self.noise = length, noise
                 score = val(self)
                 if best is None or score < best[0]:
-                    best = (score, self.model, length, noise)
-                self.model = None
-        _, self.model, self.length_scale, self.noise = best
+                    best = (score, self.weights, length, noise)
+            del kernel
+        _, self.weights, self.length_scale, self.noise = best
         return self
 
+    def _kernel(self, a, length: float):
+        """RBF kernel of unit amplitude between the rows of `a` and the training inputs."""
+        import torch  # noqa: PLC0415
+
+        return torch.cdist(a, self.x_train).square_().mul_(-0.5 / length**2).exp_()
+
+    @property
+    def pairs(self) -> int:
+        return len(self.x_train)
+
     def predict(self, x: np.ndarray) -> np.ndarray:
-        return self.model.predict(x)
+        import torch  # noqa: PLC0415
+
+        with torch.no_grad():
+            mean = self._kernel(torch.from_numpy(np.asarray(x, np.float64)), self.length_scale) @ self.weights
+        return mean.numpy() * self.y_std + self.y_mean
 
 
 class ARMAX:

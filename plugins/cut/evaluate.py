@@ -169,7 +169,7 @@ def run(data: Prepared, work: Path, iterations: int = 600, seed: int = 0, log=pr
     rows["Gaussian process"]["kernel"] = {
         "rbf_length_scale": gp.length_scale,
         "noise": gp.noise,
-        "pairs": len(gp.model.X_train_),
+        "pairs": gp.pairs,
     }
 
     def deep(name: str, model: torch.nn.Module) -> None:
