@@ -53,6 +53,31 @@ def test_trial_fails_when_the_plates_land_on_the_object():
     assert not world.trial(box, place, Grasp(0.0, 0.0, 0.01, 0.4 + np.pi / 2, 0.6 * width))
 
 
+def test_a_failing_trial_ends_early_with_the_outcome_of_the_full_trial(monkeypatch):
+    import sapien
+
+    steps = []
+    step = sapien.Scene.step
+    monkeypatch.setattr(sapien.Scene, "step", lambda self: (steps.append(1), step(self))[1])
+    world = GraspWorld()
+    box = next(o for o in library(0) if o.name == "box" and o.parts[0].size[0] > 0.05 and o.parts[0].size[1] < 0.035)
+    place, width = Placement(0.0, 0.0, 0.4), 2 * box.parts[0].size[1]
+    grasps = [Grasp(0.0, 0.0, 0.01, 0.4 + np.pi / 2), Grasp(0.0, 0.0, 0.01, 0.4),  # held; along the long side
+              Grasp(0.0, 0.0, 0.01, 0.4 + np.pi / 2, 0.6 * width), Grasp(0.06, 0.06, 0.01, 0.4)]  # fmt: skip
+    outcomes = {}
+    for early in (False, True):
+        world.early_exit = early
+        for g in grasps:
+            steps.clear()
+            outcomes[early, g] = (world.trial(box, place, g), len(steps))
+    full = 300 + 250 + 400 + 500
+    assert (
+        [outcomes[True, g][0] for g in grasps] == [outcomes[False, g][0] for g in grasps] == [True, False, False, False]
+    )
+    assert all(outcomes[False, g][1] == full for g in grasps) and outcomes[True, grasps[0]][1] == full
+    assert all(outcomes[True, g][1] < full - 500 for g in grasps[1:])  # decided during the lift
+
+
 def test_a_tilted_approach_through_a_ball_holds_where_a_top_down_one_at_its_surface_fails():
     world = GraspWorld()
     ball = next(o for o in library(0) if o.name == "ball")

@@ -31,6 +31,8 @@ FINGER_HALF = (0.01, 0.005, 0.03)  # half sizes: along the palm, across (jaw thi
 KINECT_BASELINE_M, KINECT_DISPARITY_STEP = 0.075, 1 / 8
 APPROACH_START_M = 0.30  # a tilted approach starts this far back along its vector
 DATASET_CAMERA_EYE = (-0.28, 0.0, 0.52)  # the fixed viewpoint of the datasets: 0.59 m away, 62 deg down
+LIFT_M, LIFT_STEPS, HOLD_STEPS = 0.3, 400, 500  # a trial lifts 30 cm in 0.8 s, then holds 1 s (500 Hz)
+LEFT_BEHIND_M = 0.19  # past this lift, an object left resting on the table can no longer end 15 cm up
 
 
 @dataclass(frozen=True)
@@ -111,6 +113,7 @@ class GraspWorld:
         pose = look_at(np.array(camera_eye, dtype=float), np.array(camera_target, dtype=float))
         self.camera = KinectCamera(self.render_scene, pose, name="kinect")
         self._meshes = tempfile.TemporaryDirectory(prefix="dlrobo-objects-")
+        self.early_exit = True  # end a trial once its failure is certain (False: always the full 1.45 s)
 
     def look(self, eye, target=(0.0, 0.0, 0.0)) -> None:
         """Move the camera to `eye`, looking at `target` (table frame)."""
@@ -189,7 +192,10 @@ class GraspWorld:
 
     def trial(self, spec: ObjectSpec, placement: Placement, grasp: Grasp, closed_m: float = 0.0) -> bool:
         """Whether the gripper, sent to `grasp`, lifts the object 15 cm and still holds it after 1 s. The
-        fingers close until their inner faces are `closed_m` apart (a gripper setting's closed width)."""
+        fingers close until their inner faces are `closed_m` apart (a gripper setting's closed width). A
+        trial whose object stays on the table while the gripper rises past LEFT_BEHIND_M, or falls back
+        onto it, ends there as a failure: it could not rise 15 cm any more (same outcomes, about a third
+        less simulation on the dataset's trials, most of which fail)."""
         self._new_physics(tilted=not grasp.top_down)
         b = self.physics.create_actor_builder()
         material = sapien.physx.PhysxMaterial(0.9, 0.7, 0.0)
@@ -213,21 +219,36 @@ class GraspWorld:
                 j.set_drive_target(v)
             self._ramp(target, [0, 1, 2], end, 300)
             self._ramp(target, fingers, closed_m / 2 + FINGER_HALF[1] if closed_m > 0 else 0.0, 250)
-            self._ramp(target, [2], end[2] + 0.3, 400)
-            for _ in range(500):
+
+            def left_behind(k: int) -> bool:
+                # decided early: the object still rests where it was (risen under 1 cm), and once the
+                # gripper is more than LEFT_BEHIND_M up it cannot be brought 15 cm up any more
+                return (k + 1) * LIFT_M / LIFT_STEPS > LEFT_BEHIND_M and float(obj.get_pose().p[2]) - start_z < 0.01
+
+            if not self._ramp(
+                target, [2], end[2] + LIFT_M, LIFT_STEPS, give_up=left_behind if self.early_exit else None
+            ):
+                return False
+            for k in range(HOLD_STEPS):
                 self.physics.step()
+                if self.early_exit and k % 10 == 9 and float(obj.get_pose().p[2]) - start_z < 0.01:
+                    return False  # dropped back on the table
             return float(obj.get_pose().p[2]) - start_z > 0.15
         finally:
             self.physics = None  # the trial's scene goes with it
 
-    def _ramp(self, target: np.ndarray, idx: list[int], to, steps: int) -> None:
-        """Drive the joints `idx` linearly from their targets to `to` (one value or one per joint)."""
+    def _ramp(self, target: np.ndarray, idx: list[int], to, steps: int, give_up=None) -> bool:
+        """Drive the joints `idx` linearly from their targets to `to` (one value or one per joint); False
+        as soon as `give_up(step)`, asked every 10 steps, says so."""
         start = target[idx].copy()
         for k in range(steps):
             target[idx] = start + (to - start) * (k + 1) / steps
             for j, v in zip(self.joints, target, strict=True):
                 j.set_drive_target(v)
             self.physics.step()
+            if give_up is not None and k % 10 == 9 and give_up(k):
+                return False
+        return True
 
 
 def kinect_noise(depth: np.ndarray, on_object: np.ndarray, spec: ObjectSpec | None, rng, focal_px: float) -> np.ndarray:
