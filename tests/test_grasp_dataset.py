@@ -178,6 +178,16 @@ def test_train_and_detect_through_the_cli(tiny, tmp_path):
     scores = cv2.imread(str(score_map))
     green = (scores[..., 1] == 200) & (scores[..., 0] == 0) & (scores[..., 2] == 0)  # the detected rectangle
     assert scores.shape == (480, 640, 3) and green.sum() > 20
+    # the Cornell point cloud itself as the depth: the same detection as from its depth PNG (mm)
+    from_pcd = tmp_path / "from-pcd.json"
+    result = runner.invoke(app, [*args[:5], str(image.pcd), *args[6:10], "--json", str(from_pcd)])
+    assert result.exit_code == 0, result.output
+    pcd_doc = json.loads(from_pcd.read_text())
+    assert np.allclose(pcd_doc["rectangle"], doc["rectangle"], atol=2.0) and pcd_doc["candidates"] == doc["candidates"]
+    broken = tmp_path / "pcd9999.txt"
+    broken.write_text("# .PCD v.7\nFIELDS x y z rgb index\nDATA ascii\n1 2 x 0 5\n")
+    bad = runner.invoke(app, [*args[:5], str(broken), *args[6:]])
+    assert bad.exit_code == 2 and "malformed point line" in bad.stderr
     # bad input: a NaN-only depth image, a corrupt model, a missing file
     empty = tmp_path / "empty.png"
     cv2.imwrite(str(empty), np.zeros((480, 640), np.uint16))

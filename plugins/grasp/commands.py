@@ -66,12 +66,15 @@ DEPTH_RANGE_M = (0.05, 20.0)  # a plausible median depth of an RGB-D frame (a Ki
 
 
 def _read_depth(path: Path) -> np.ndarray:
-    """Depth in metres (NaN where missing) of a 16-bit PNG in mm or a float TIFF in m; an 8-bit image, or
-    depths whose median is implausible for an RGB-D camera (e.g. millimetres in a float TIFF), is a clear error."""
+    """Depth in metres (NaN where missing) of a 16-bit PNG in mm, a float TIFF in m, or a Cornell point
+    cloud (pcdNNNN.txt, ASCII PCD: `dlrobo_grasp.cornell.depth_image`); an 8-bit image, or depths whose
+    median is implausible for an RGB-D camera (e.g. millimetres in a float TIFF), is a clear error."""
     import cv2  # noqa: PLC0415
 
     if not path.is_file():
         raise BadInputError(f"depth image not found: {path}")
+    if path.suffix.lower() in (".txt", ".pcd"):
+        return _plausible(cornell.depth_image(path), "m", path)
     raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if raw is None or raw.ndim != 2 or raw.dtype not in (np.uint16, np.float32, np.float64):
         got = "unreadable" if raw is None else f"{raw.dtype} with shape {raw.shape}"
@@ -86,6 +89,10 @@ def _read_depth(path: Path) -> np.ndarray:
         depth = raw.astype(np.float32)
         depth[~np.isfinite(depth) | (depth <= 0)] = np.nan
         unit = "m"
+    return _plausible(depth, unit, path)
+
+
+def _plausible(depth: np.ndarray, unit: str, path: Path) -> np.ndarray:
     finite = depth[np.isfinite(depth)]
     if finite.size:
         median = float(np.median(finite))

@@ -110,7 +110,10 @@ class GraspTask(Task):
         @app.command("detect")
         def detect(
             rgb: Annotated[Path, typer.Option(help="Colour image (PNG).")],
-            depth: Annotated[Path, typer.Option(help="Depth image: 16-bit PNG in mm, or float TIFF in m.")],
+            depth: Annotated[
+                Path,
+                typer.Option(help="Depth: 16-bit PNG in mm, float TIFF in m, or a Cornell point cloud (pcdNNNN.txt)."),
+            ],
             background: Annotated[Path | None, typer.Option(help="Background image for subtraction.")] = None,
             gripper: Annotated[Gripper, typer.Option(help="Gripper whose opening limits the search.")] = Gripper.pr2,
             json_out: Annotated[Path | None, typer.Option("--json", help="Write the detection as JSON.")] = None,
