@@ -175,3 +175,31 @@ def test_error_messages_keep_their_brackets():
     assert "[materal.x]" in result.stderr
     result = invoke(["failing", "crash"], registry)
     assert result.exit_code == 1 and "index [3] out of range" in result.stderr
+
+
+def test_progress_is_a_line_per_tenth_off_a_terminal_and_a_bar_on_one(monkeypatch):
+    import io
+
+    from rich.console import Console
+
+    from dlrobo import progress as prog
+
+    log = io.StringIO()
+    clock = iter(range(0, 10_000, 10))  # each update 10 s after the last
+    monkeypatch.setattr(prog.time, "monotonic", lambda: float(next(clock)))
+    with prog.progress(Console(file=log, width=200)) as update:
+        for done in range(1, 41):
+            update("render", done / 40)
+    lines = log.getvalue().splitlines()
+    assert len(lines) == 10 and lines[0] == "render: 10% after 0:30, about 4:30 left"
+    assert lines[-1] == "render: 100% after 6:30"
+    log = io.StringIO()
+    monkeypatch.setattr(prog, "LINE_EVERY_S", 25.0)  # a slow stage is still heard from between tenths
+    with prog.progress(Console(file=log, width=200)) as update:
+        for done in range(1, 6):
+            update("train", done / 1000)
+    assert log.getvalue().splitlines() == ["train: 0% after 0:30, about 2:04:30 left"]
+    tty = io.StringIO()
+    with prog.progress(Console(file=tty, force_terminal=True, width=100)) as update:
+        update("render", 0.5)
+    assert "render" in tty.getvalue() and "50%" in tty.getvalue()

@@ -7,19 +7,18 @@ import platform
 import statistics
 import time
 from collections.abc import Callable
-from contextlib import contextmanager
 from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 from rich.console import Console
-from rich.progress import BarColumn, Progress, TaskProgressColumn, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from dlrobo.cli import command_line
 from dlrobo.errors import BadInputError
 from dlrobo.files import atomic_write_bytes, atomic_write_json
 from dlrobo.frames import encode_png, read_colour
+from dlrobo.progress import progress
 from dlrobo.workers import Pool
 from dlrobo_avoid import dataset as ds
 from dlrobo_avoid.bp import float_bp, local_labels, psi_rates_ramp, spiking_bp
@@ -30,28 +29,8 @@ console = Console(stderr=True)
 ChipFor = Callable[[int], object]
 
 
-@contextmanager
-def progress_bar():
-    with Progress(
-        TextColumn("{task.description}"),
-        BarColumn(),
-        TaskProgressColumn(),
-        TimeElapsedColumn(),
-        console=console,
-        transient=False,
-    ) as bar:
-        tasks: dict[str, int] = {}
-
-        def update(stage: str, fraction: float) -> None:
-            if stage not in tasks:
-                tasks[stage] = bar.add_task(stage, total=1.0)
-            bar.update(tasks[stage], completed=fraction)
-
-        yield update
-
-
 def generate_dataset(out: Path, preset: str, seed: int, workers: int | Pool) -> dict:
-    with progress_bar() as update:
+    with progress(console) as update:
         manifest = ds.generate(
             out,
             preset=preset,
@@ -77,7 +56,7 @@ def _frames(data: Path, workers: int, update) -> Frames:
 
 
 def train_models(data: Path, out: Path, chip_for: ChipFor) -> Bundle:
-    with progress_bar() as update:
+    with progress(console) as update:
         frames = load_frames(Path(data), progress=update)
         bundle = train_bundle(frames, chip_for(max(CARDINALITIES)), progress=update)
     _say_skipped(frames)
@@ -100,7 +79,7 @@ def _dataset_meta(root: Path) -> dict:
 def evaluate_models(data: Path, models: Path | None, out: Path, json_out: Path | None, chip_for: ChipFor, workers: int):
     from dlrobo_avoid import report  # noqa: PLC0415
 
-    with progress_bar() as update:
+    with progress(console) as update:
         frames = _frames(Path(data), workers, update)
         bundle = Bundle.load(models) if models else train_bundle(frames, chip_for(max(CARDINALITIES)), update)
         ev = evaluate(frames, bundle, chip_for, progress=update)

@@ -19,16 +19,14 @@ TEMPERATURE_RANGE_C = (-30.0, 90.0)  # food from the freezer to just off the boi
 
 def collect(out: Path, robot: str, cuts: int | None, preset: str, seed: int, workers: int | Pool, knife: str,
             materials: Path | None) -> dict:  # fmt: skip
-    from rich.progress import Progress  # noqa: PLC0415
-
+    from dlrobo.progress import progress  # noqa: PLC0415
     from dlrobo_cut.collect import collect as record  # noqa: PLC0415
 
     start = time.perf_counter()
-    with Progress(console=console) as bar:
-        task = bar.add_task("record cuts", total=1.0)
+    with progress(console) as update:
         manifest = record(
             out, robot, cuts, preset, seed, workers, knife, materials,
-            lambda done, total: bar.update(task, completed=done / total),
+            lambda done, total: update("record cuts", done / total),
         )  # fmt: skip
     console.print(
         f"wrote {manifest['cuts']} cuts ({manifest['seconds']:.0f} s at 100 Hz, {manifest['through']} cut through; "

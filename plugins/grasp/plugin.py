@@ -70,19 +70,18 @@ class GraspTask(Task):
         ) -> None:
             """Render objects in SAPIEN and label rectangles by simulated grasp trials (Cornell format)."""
             from rich.console import Console  # noqa: PLC0415
-            from rich.progress import Progress  # noqa: PLC0415
 
+            from dlrobo.progress import progress  # noqa: PLC0415
             from dlrobo_grasp.dataset import generate as render  # noqa: PLC0415
 
             console = Console(stderr=True)
-            with Progress(console=console) as bar:
-                task = bar.add_task("render and grasp", total=1.0)
+            with progress(console) as update:
                 manifest = render(
                     out,
                     preset.value,
                     seed,
                     Pool(workers, ray),
-                    lambda done, total: bar.update(task, completed=done / total),
+                    lambda done, total: update("render and grasp", done / total),
                     viewpoints.value,
                 )
             console.print(
