@@ -58,6 +58,8 @@ def test_a_killed_run_resumes_to_the_same_bytes(tiny, tmp_path):
 
     with pytest.raises(Killed):
         ds.generate(tmp_path, preset="tiny", seed=3, progress=kill_after_seven)
+    with pytest.raises(BadInputError, match="written with seed 3, not 4"):  # no manifest yet: the records tell
+        ds.generate(tmp_path, preset="tiny", seed=4)
     with (tmp_path / "records.jsonl").open("a") as fh:
         fh.write('{"index": 19, "cla')  # a line cut short by the kill
     assert not (tmp_path / "manifest.json").exists()

@@ -38,6 +38,9 @@ def test_collect_records_resumes_and_keeps_what_was_written(app, tmp_path):
     with np.load(files[1]) as again:
         assert np.array_equal(again["position"], position) and np.array_equal(again["force"], force)
     assert len((out / "records.jsonl").read_text().splitlines()) == 4  # nothing duplicated
+    other = runner.invoke(app, ["cut", "collect", str(out), "--preset", "tiny", "--cuts", "5", "--seed", "3"])
+    assert other.exit_code == 2 and "written with seed 2, not 3" in other.stderr
+    assert len((out / "records.jsonl").read_text().splitlines()) == 4 and len(list(out.glob("cuts/*.npz"))) == 4
 
 
 def test_collect_needs_force_control_and_a_known_knife(app, tmp_path):

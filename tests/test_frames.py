@@ -84,3 +84,20 @@ def test_a_jobs_output_directory_refuses_files_foreign_folders_and_other_jobs(tm
     (other / "manifest.json").write_text('{"format": "job-b"}')
     with pytest.raises(BadInputError, match="holds job-b"):
         output_directory(other, "job-a")
+
+
+def test_a_record_log_resumes_only_under_the_settings_it_was_written_with(tmp_path):
+    from dlrobo.records import RecordLog
+
+    path = tmp_path / "records.jsonl"
+    with RecordLog(path, {"seed": 2, "preset": "tiny"}) as log:
+        log.load()
+        log.append({"index": 0, "file": "a"})
+    path.write_text(path.read_text() + '{"index": 1, "file": "b"}\n')  # a line from before settings were kept
+    with RecordLog(path, {"seed": 2, "preset": "tiny"}) as log:
+        assert log.load() == {0: {"index": 0, "file": "a"}, 1: {"index": 1, "file": "b"}}  # settings not in records
+    written = path.read_text()
+    assert written.count('"settings": {"seed": 2, "preset": "tiny"}') == 2
+    with pytest.raises(BadInputError, match="written with seed 2, not 3"):
+        RecordLog(path, {"seed": 3, "preset": "tiny"}).load()
+    assert path.read_text() == written  # a refused resume loses nothing

@@ -312,7 +312,11 @@ def test_varied_viewpoints_span_the_robots_head_cameras():
     assert all(eye[0] < target[0] for eye, target in views)  # from the robot's side of the table
 
 
-def test_a_dataset_resumes_only_with_its_own_viewpoints_and_labelling(tmp_path):
+def test_a_dataset_resumes_only_with_its_own_seed_viewpoints_and_labelling(tmp_path):
+    record = {"index": 0, "viewpoints": "fixed", "version": gd.VERSION, "skipped": "x", "settings": {"seed": 0}}
+    (tmp_path / "records.jsonl").write_text(json.dumps(record) + "\n")
+    with pytest.raises(Exception, match="written with seed 0, not 1"):
+        gd.generate(tmp_path, preset="tiny", seed=1)
     (tmp_path / "records.jsonl").write_text(json.dumps({"index": 0, "viewpoints": "fixed", "skipped": "x"}) + "\n")
     with pytest.raises(Exception, match="fixed viewpoints"):
         gd.generate(tmp_path, preset="tiny", viewpoints="varied")

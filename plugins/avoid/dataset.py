@@ -121,7 +121,7 @@ def generate(
             )
     (out / "images").mkdir(parents=True, exist_ok=True)
     (out / "labels").mkdir(parents=True, exist_ok=True)
-    with RecordLog(out / "records.jsonl") as log:
+    with RecordLog(out / "records.jsonl", {"preset": preset, "seed": seed}) as log:
         done = log.load(
             lambda r: int(r["index"]) < len(classes) and (out / r["image"]).exists() and (out / r["label"]).exists()
         )

@@ -14,6 +14,7 @@ records.jsonl log makes the collection resumable; manifest.json (format, version
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 from collections.abc import Callable
@@ -129,6 +130,13 @@ def _collect_one(job: tuple) -> dict:
             "through": result["through"]}  # fmt: skip
 
 
+def _settings(preset: str, seed: int, robot: str, knife: str, materials_file: Path | None) -> dict:
+    """What decides a cut's content besides its index, which a resumed run must share (the number of cuts
+    is not: a larger --cuts extends a collection)."""
+    materials = None if materials_file is None else hashlib.sha256(Path(materials_file).read_bytes()).hexdigest()[:16]
+    return {"preset": preset, "seed": seed, "robot": robot, "knife": knife, "materials": materials}
+
+
 def tune(backend, material: str, max_seconds: float) -> StiffnessParams:
     """The grid's fastest stiffness controller that cuts `material` through (else the deepest cut)."""
     best, best_key = FIXED, None
@@ -174,7 +182,7 @@ def collect(
     wanted = [m for m in TUNED if any(s.setting == "tuned" and s.material == m for s in specs)]
     tuned = previous.get("tuned") or {m: tune(backend, m, max_seconds).to_dict() for m in wanted}
     (out / "cuts").mkdir(parents=True, exist_ok=True)
-    with RecordLog(out / "records.jsonl") as log:
+    with RecordLog(out / "records.jsonl", _settings(preset, seed, robot, knife, materials_file)) as log:
         done = log.load(lambda r: (out / "cuts" / f"cut_{int(r['index']):05d}.npz").exists() and r["index"] < total)
         if progress:
             progress(len(done), total)

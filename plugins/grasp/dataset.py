@@ -188,7 +188,7 @@ def generate(
         raise BadInputError(f"viewpoints must be one of {', '.join(VIEWPOINTS)}, got {viewpoints!r}")
     out = output_directory(out, FORMAT)
     total = PRESETS[preset]
-    with RecordLog(out / "records.jsonl") as log:
+    with RecordLog(out / "records.jsonl", {"seed": seed}) as log:
         done = log.load(lambda r: "skipped" in r or (out / f"pcd{int(r['index']):04d}r.png").exists())
         other = {r.get("viewpoints", "fixed") for r in done.values()} - {viewpoints}
         if other:
