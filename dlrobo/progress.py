@@ -3,7 +3,8 @@
 `progress(console)` yields `update(stage, fraction)`. On a terminal each stage gets a bar with its elapsed
 and remaining time. Where the console is not a terminal (nohup, a cluster's log), rich draws nothing until
 the end, so each stage is written as a line at every tenth done (and at most every LINE_EVERY_S seconds
-otherwise), with the elapsed time and an estimate of what remains.
+otherwise), with the time since its first update and an estimate of what remains at the rate since then
+(a resumed job's first update says how much was done before).
 """
 
 from __future__ import annotations
@@ -47,19 +48,24 @@ def progress(console: Console) -> Iterator[Update]:
 
 
 def _lines(console: Console) -> Update:
-    started: dict[str, float] = {}
+    first: dict[str, tuple[float, float]] = {}  # stage -> (when, fraction) of its first update
     said: dict[str, tuple[int, float]] = {}  # stage -> (tenths said, when)
 
     def update(stage: str, fraction: float) -> None:
-        now = time.monotonic()
-        start = started.setdefault(stage, now)
-        tenths = int(min(max(fraction, 0.0), 1.0) * 10)
-        last_tenths, last_time = said.get(stage, (0, start))
+        now, fraction = time.monotonic(), min(max(fraction, 0.0), 1.0)
+        if stage not in first:  # a resumed job starts part done: its rate counts from here
+            first[stage], said[stage] = (now, fraction), (int(fraction * 10), now)
+            if fraction > 0:
+                console.print(f"{stage}: {100 * fraction:.0f}% done before this run", highlight=False)
+            return
+        (start, done_before), (last_tenths, last_time) = first[stage], said[stage]
+        tenths = int(fraction * 10)
         if tenths <= last_tenths and now - last_time < LINE_EVERY_S:
             return
         said[stage] = (max(tenths, last_tenths), now)
         elapsed = now - start
-        left = f", about {_clock(elapsed * (1 - fraction) / fraction)} left" if 0 < fraction < 1 else ""
+        rate = (fraction - done_before) / elapsed if elapsed > 0 else 0.0
+        left = f", about {_clock((1 - fraction) / rate)} left" if fraction < 1 and rate > 0 else ""
         console.print(f"{stage}: {100 * fraction:.0f}% after {_clock(elapsed)}{left}", highlight=False)
 
     return update

@@ -188,17 +188,20 @@ def test_progress_is_a_line_per_tenth_off_a_terminal_and_a_bar_on_one(monkeypatc
     clock = iter(range(0, 10_000, 10))  # each update 10 s after the last
     monkeypatch.setattr(prog.time, "monotonic", lambda: float(next(clock)))
     with prog.progress(Console(file=log, width=200)) as update:
-        for done in range(1, 41):
+        for done in range(0, 41):
             update("render", done / 40)
     lines = log.getvalue().splitlines()
-    assert len(lines) == 10 and lines[0] == "render: 10% after 0:30, about 4:30 left"
-    assert lines[-1] == "render: 100% after 6:30"
+    assert len(lines) == 10 and lines[0] == "render: 10% after 0:40, about 6:00 left"
+    assert lines[-1] == "render: 100% after 6:40"
     log = io.StringIO()
     monkeypatch.setattr(prog, "LINE_EVERY_S", 25.0)  # a slow stage is still heard from between tenths
     with prog.progress(Console(file=log, width=200)) as update:
-        for done in range(1, 6):
+        for done in range(500, 506):  # resumed half done
             update("train", done / 1000)
-    assert log.getvalue().splitlines() == ["train: 0% after 0:30, about 2:04:30 left"]
+    assert log.getvalue().splitlines() == [
+        "train: 50% done before this run",
+        "train: 50% after 0:30, about 1:22:50 left",
+    ]
     tty = io.StringIO()
     with prog.progress(Console(file=tty, force_terminal=True, width=100)) as update:
         update("render", 0.5)
