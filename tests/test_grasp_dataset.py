@@ -281,6 +281,8 @@ def test_eval_with_folds_side_by_side_gives_the_serial_tables(tiny, tmp_path):
             torch.set_num_threads(threads)
         assert result.exit_code == 0, result.output
         assert "image-wise fold 2/2:" in result.output  # the workers' log lines reach the console
+        if extra:
+            assert "4 of 4 folds computed after" in result.output and "1 of 4 folds computed" in result.output
         rows[name] = {table: json.loads((tmp_path / name / f"grasp-{table}.json").read_text())["rows"]
                       for table in ("detection", "recognition")}  # fmt: skip
     assert sorted(p.name for p in (tmp_path / "work-parallel").glob("*.json")) == sorted(

@@ -21,6 +21,7 @@ from __future__ import annotations
 import copy
 import io
 import json
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -230,10 +231,14 @@ def run(data: Path, iterations: int = 100, folds: int = 5, seed: int = 0, log: C
         threads = 1 if pool.ray else max(1, torch.get_num_threads() // pool.processes)
         jobs = [(str(data), split, fold, folds, iterations, seed, max_images, threads)
                 for (split, fold), record in done.items() if record is None]  # fmt: skip
+        start = time.monotonic()
         for split, fold, record, lines in map_jobs(_fold_job, jobs, pool):
             for line in lines:
                 log(line)
             computed[(split, fold)] = record
+            elapsed, left = time.monotonic() - start, len(jobs) - len(computed)
+            log(f"{len(computed)} of {len(jobs)} folds computed after {elapsed / 60:.0f} min"
+                + (f", about {elapsed / len(computed) * left / 60:.0f} min left" if left else ""))  # fmt: skip
             if record is not None and work is not None:
                 _save_fold(work, split, fold, key, record)
     for split, fold_of in splits.items():
