@@ -194,8 +194,8 @@ class GraspWorld:
         """Whether the gripper, sent to `grasp`, lifts the object 15 cm and still holds it after 1 s. The
         fingers close until their inner faces are `closed_m` apart (a gripper setting's closed width). A
         trial whose object stays on the table while the gripper rises past LEFT_BEHIND_M, or falls back
-        onto it, ends there as a failure: it could not rise 15 cm any more (same outcomes, about a third
-        less simulation on the dataset's trials, most of which fail)."""
+        onto it, ends there as a failure: it could not rise 15 cm any more (same outcomes; a dataset trial
+        takes a quarter less time, as most of them fail)."""
         self._new_physics(tilted=not grasp.top_down)
         b = self.physics.create_actor_builder()
         material = sapien.physx.PhysxMaterial(0.9, 0.7, 0.0)
@@ -220,10 +220,11 @@ class GraspWorld:
             self._ramp(target, [0, 1, 2], end, 300)
             self._ramp(target, fingers, closed_m / 2 + FINGER_HALF[1] if closed_m > 0 else 0.0, 250)
 
-            def left_behind(k: int) -> bool:
-                # decided early: the object still rests where it was (risen under 1 cm), and once the
-                # gripper is more than LEFT_BEHIND_M up it cannot be brought 15 cm up any more
-                return (k + 1) * LIFT_M / LIFT_STEPS > LEFT_BEHIND_M and float(obj.get_pose().p[2]) - start_z < 0.01
+            def resting() -> bool:  # the object still (or again) lies where it was: risen under 1 cm
+                return float(obj.get_pose().p[2]) - start_z < 0.01
+
+            def left_behind(k: int) -> bool:  # past LEFT_BEHIND_M of lift it cannot be brought 15 cm up any more
+                return (k + 1) * LIFT_M / LIFT_STEPS > LEFT_BEHIND_M and resting()
 
             if not self._ramp(
                 target, [2], end[2] + LIFT_M, LIFT_STEPS, give_up=left_behind if self.early_exit else None
@@ -231,7 +232,7 @@ class GraspWorld:
                 return False
             for k in range(HOLD_STEPS):
                 self.physics.step()
-                if self.early_exit and k % 10 == 9 and float(obj.get_pose().p[2]) - start_z < 0.01:
+                if self.early_exit and k % 10 == 9 and resting():
                     return False  # dropped back on the table
             return float(obj.get_pose().p[2]) - start_z > 0.15
         finally:
