@@ -8,11 +8,20 @@ import time: torch, SAPIEN and friends are imported inside the command bodies.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping
 from types import MappingProxyType
 from typing import Any, ClassVar
 
 import typer
+
+
+def finite(value: str | float) -> float:
+    """Parser of a task's float options, `typer.Option(parser=finite)`: refuses nan and inf (float() takes both)."""
+    number = float(value)
+    if not math.isfinite(number):
+        raise typer.BadParameter(f"{value!r} is not a finite number")
+    return number
 
 
 class Task:

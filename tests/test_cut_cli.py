@@ -128,6 +128,14 @@ def test_corrupt_model_is_a_clear_error(app, junk_model):
     assert result.exit_code == 2 and "corrupt" in result.stderr
 
 
+@pytest.mark.parametrize(
+    "args", [["predict", "--at", "nan"], ["run", "--seconds", "inf"], ["run", "--temperature", "nan"]]
+)
+def test_a_float_option_that_is_not_finite_is_a_usage_error(app, args):
+    result = runner.invoke(app, ["cut", *args])
+    assert result.exit_code == 2 and "is not a finite number" in result.output
+
+
 def test_replay_example_drives_the_station_with_the_recorded_forces(cuts_tiny, tmp_path):
     script = Path(__file__).resolve().parents[1] / "examples" / "cut_replay.py"
     out = tmp_path / "replay.json"

@@ -15,7 +15,7 @@ from typing import Annotated
 import typer
 
 from dlrobo.compose import open_backend, registry_of
-from dlrobo.task import Task
+from dlrobo.task import Task, finite
 from dlrobo.workers import RAY_HELP, Pool
 
 ISSUE = 5
@@ -156,7 +156,9 @@ class AvoidTask(Task):
             threshold: Annotated[
                 int, typer.Option(help="Obstacle pixels in a motion's mask that make it unsafe (chosen on seed 1).")
             ] = 2000,
-            speedup: Annotated[float, typer.Option(help="Simulator speed-up over the wall clock.")] = 5.0,
+            speedup: Annotated[
+                float, typer.Option(parser=finite, help="Simulator speed-up over the wall clock.")
+            ] = 5.0,
             cardinality: Annotated[int, typer.Option(help="Model cardinality: 110, 8, 5 or 3.")] = 8,
             models: Annotated[Path | None, typer.Option(help="Model bundle (default: the one shipped).")] = None,
             results: Annotated[Path, typer.Option(help="Where the table and figure go.")] = RESULTS,

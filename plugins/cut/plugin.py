@@ -13,7 +13,7 @@ from typing import Annotated
 import typer
 
 from dlrobo.compose import open_backend, registry_of
-from dlrobo.task import Task
+from dlrobo.task import Task, finite
 from dlrobo.workers import RAY_HELP, Pool
 
 ISSUE = 4
@@ -100,7 +100,9 @@ class CutTask(Task):
         def predict(
             cut: Annotated[Path, typer.Option(help="A recorded cut (.npz).")] = SAMPLE_CUT,
             model: Annotated[Path, typer.Option(help="A trained DeepMPC model.")] = SHIPPED_MODEL,
-            at: Annotated[float, typer.Option(help="Time (s) in the cut from which to predict 0.5 s ahead.")] = 1.5,
+            at: Annotated[
+                float, typer.Option(parser=finite, help="Time (s) in the cut from which to predict 0.5 s ahead.")
+            ] = 1.5,
             png: Annotated[Path | None, typer.Option(help="Plot the prediction against the recording.")] = None,
             json_out: Annotated[Path | None, typer.Option("--json", help="Write the result as JSON.")] = None,
         ) -> None:
@@ -120,7 +122,7 @@ class CutTask(Task):
             material: Annotated[str, typer.Option(help="Material to cut.")] = "potato",
             knife: Annotated[str, typer.Option(help="Knife in the gripper.")] = "paring",
             temperature: Annotated[
-                float | None, typer.Option(help="Item temperature, C (default: the material's).")
+                float | None, typer.Option(parser=finite, help="Item temperature, C (default: the material's).")
             ] = None,
             controller: Annotated[Controller, typer.Option(help="deepmpc, or a stiffness baseline.")] = (
                 Controller.deepmpc
@@ -134,7 +136,7 @@ class CutTask(Task):
             iterations_per_sample: Annotated[
                 int, typer.Option(help="AdaGrad steps per 10 ms sample (real: at most; lockstep: exactly).")
             ] = 6,
-            seconds: Annotated[float, typer.Option(help="Longest cut, s.")] = 10.0,
+            seconds: Annotated[float, typer.Option(parser=finite, help="Longest cut, s.")] = 10.0,
             materials: Annotated[Path | None, typer.Option(help="TOML file of extra materials and knives.")] = None,
             png: Annotated[Path | None, typer.Option(help="Plot the cut (positions, forces).")] = None,
             json_out: Annotated[Path | None, typer.Option("--json", help="Write the result as JSON.")] = None,
@@ -162,7 +164,7 @@ class CutTask(Task):
             material: Annotated[list[str] | None, typer.Option(help="Materials (repeatable; default: ten).")] = None,
             trials: Annotated[int, typer.Option(help="Items per material and controller.")] = 3,
             seed: Annotated[int, typer.Option(help="Seed of the items.")] = 1000,
-            seconds: Annotated[float, typer.Option(help="Longest cut, s.")] = 10.0,
+            seconds: Annotated[float, typer.Option(parser=finite, help="Longest cut, s.")] = 10.0,
             variety: Annotated[bool, typer.Option(help="Also warm/cold potatoes and other knives.")] = True,
             iterations_per_sample: Annotated[int, typer.Option(help="AdaGrad steps per 10 ms (lockstep).")] = 6,
             results: Annotated[Path, typer.Option(help="Where the table and figure go.")] = Path("docs/results"),
