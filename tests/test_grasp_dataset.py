@@ -1,6 +1,7 @@
 """The SAPIEN grasp dataset: Cornell format on disk, labels from simulated trials, resumable."""
 
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -289,6 +290,30 @@ def test_eval_with_folds_side_by_side_gives_the_serial_tables(tiny, tmp_path):
         p.name for p in (tmp_path / "work-serial").glob("*.json")
     )
     assert rows["parallel"] == rows["serial"]
+
+
+def test_eval_on_too_few_images_for_any_fold_is_one_clear_error(tiny, tmp_path):
+    few = tmp_path / "few"
+    few.mkdir()
+    for image in cornell.scan(tiny).images[:2]:
+        for path in tiny.glob(f"pcd{image.number:04d}*"):
+            shutil.copy(path, few / path.name)
+    args = [
+        "grasp",
+        "eval",
+        "--data",
+        str(few),
+        "--folds",
+        "2",
+        "--results",
+        str(tmp_path / "r"),
+        "--work",
+        str(tmp_path / "w"),
+    ]
+    result = CliRunner().invoke(make_app(discover(env={})), args)
+    assert result.exit_code == 2, result.output
+    assert "skipped, 1 test and 1 training images" in result.output and "no fold of the 2-fold" in result.stderr
+    assert not (tmp_path / "r").exists()
 
 
 def test_the_trial_judge_replays_the_labelling_trials(tiny, tmp_path):

@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from dlrobo.errors import BadInputError
 from dlrobo.files import atomic_write_bytes, atomic_write_json
 from dlrobo.workers import Pool, map_jobs
 from dlrobo_grasp import cornell
@@ -267,6 +268,10 @@ def run(data: Path, iterations: int = 100, folds: int = 5, seed: int = 0, log: C
                 log(
                     f"  two-stage rectangle metric so far ({split}-wise): {np.mean(so_far):.3f} on {len(so_far)} images"
                 )
+    if features is None:
+        raise BadInputError(f"{data}: no fold of the {folds}-fold cross-validation has enough data "
+                            f"({len(index.images)} images, {len(cases.labels)} rectangles); every split needs "
+                            "training, validation and test images with positive and negative rectangles")  # fmt: skip
     return {"recognition": recognition, "detection": detection, "examples": examples, "images": len(index.images),
             "rectangles": int(len(cases.labels)), "features": features}  # fmt: skip
 
@@ -315,12 +320,16 @@ def _fold(index, cases, split, fold_of, fold, folds, iterations, seed, max_image
     test_images = [i for i, f in enumerate(fold_of) if f == fold]
     train_images = [i for i, f in enumerate(fold_of) if f != fold]
     if not test_images or len(train_images) < 2:
+        log(f"{split}-wise fold {fold + 1}/{folds}: skipped, {len(test_images)} test and {len(train_images)} "
+            "training images")  # fmt: skip
         return None
     rng = np.random.default_rng([seed, fold])
     val_images = set(rng.choice(train_images, max(1, len(train_images) // 10), replace=False).tolist())
     train = _subset(cases, set(train_images) - val_images).capped(seed=seed)
     val, test = _subset(cases, val_images).capped(seed=seed), _subset(cases, set(test_images))
     if len(set(train.labels)) < 2 or len(val.labels) == 0 or len(test.labels) == 0:
+        log(f"{split}-wise fold {fold + 1}/{folds}: skipped, too few rectangles ({len(train.labels)} train with "
+            f"{len(set(train.labels))} classes, {len(val.labels)} validation, {len(test.labels)} test)")  # fmt: skip
         return None
     log(f"{split}-wise fold {fold + 1}/{folds}: {len(train.labels)} train, {len(val.labels)} validation, "
         f"{len(test.labels)} test rectangles")  # fmt: skip
