@@ -89,6 +89,11 @@ def test_malformed_manifest_and_corrupt_images(tmp_path, tiny):
     (copy / "images" / "0002.png").write_bytes(b"not a png")
     frames = load_frames(copy)
     assert frames.skipped == 1 and len(frames.samples) == 19
+    manifest = json.loads((copy / "manifest.json").read_text())
+    manifest["images"][3]["split"] = "validation"
+    (copy / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(BadInputError, match="image 3 has class '[a-z]+' and split 'validation'"):
+        ds.load(copy)
 
 
 def test_bundle_round_trip_and_corruption(tmp_path):

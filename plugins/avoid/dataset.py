@@ -159,10 +159,15 @@ def load(root: Path) -> list[Sample]:
             raise ValueError(f"format {manifest.get('format')!r}")
         if int(manifest.get("version", 0)) > VERSION:
             raise ValueError(f"version {manifest['version']} is newer than this dlrobo reads ({VERSION})")
-        return [
+        samples = [
             Sample(int(r["index"]), str(r["class"]), str(r["split"]), root / r["image"], root / r["label"])
             for r in manifest["images"]
         ]
+        for s in samples:
+            if s.obstacle_class not in CLASSES or s.split not in ("train", "test"):
+                raise ValueError(f"image {s.index} has class {s.obstacle_class!r} and split {s.split!r}; "
+                                 f"classes are {', '.join(CLASSES)} and splits train, test")  # fmt: skip
+        return samples
     except (ValueError, KeyError, TypeError) as exc:
         raise BadInputError(f"malformed manifest {path}: {exc}") from None
 
