@@ -158,6 +158,28 @@ def test_a_directory_without_usable_cases_says_what_it_read(tmp_path):
         load_cases(cornell.scan(tmp_path))
 
 
+def test_every_skip_of_reading_a_directory_is_counted_in_one_note(tmp_path):
+    import cv2
+
+    from dlrobo_grasp.training import load_cases, skipped_note
+
+    points = np.full((cornell.HEIGHT, cornell.WIDTH, 3), np.nan, np.float32)
+    points[100:300, 200:400] = (0.0, 0.0, 0.7)
+    on, off = GraspRectangle.from_center(300, 200, 0.4, 60, 20), GraspRectangle.from_center(300, 200, 1.0, 60, 20)
+    write_fixture(tmp_path, 100, points, [on], [off], object_id=1, nan_rectangles=2)
+    cv2.imwrite(str(tmp_path / "01" / "pcd0102r.png"), np.zeros((4, 4, 3), np.uint8))  # no cloud, no cpos
+    with (tmp_path / "01" / "z.txt").open("a") as fh:
+        fh.write("one two\n")
+    with (tmp_path / "01" / "backgroundMapping.txt").open("a") as fh:
+        fh.write("pcd0100r.png\n")
+    index = cornell.scan(tmp_path)
+    note = skipped_note(index, load_cases(index))
+    assert note == (
+        "skipped 2 NaN rectangles, 0 unreadable images, 1 images lacking their point cloud or cpos file, "
+        "2 malformed lines of z.txt or backgroundMapping.txt"
+    )
+
+
 def test_orderings_are_measured_as_paired_differences_with_an_interval():
     from dlrobo_grasp.report import ORDERINGS, comparisons
 

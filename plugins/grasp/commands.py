@@ -16,7 +16,15 @@ from dlrobo.workers import Pool
 from dlrobo_grasp import cornell
 from dlrobo_grasp.detector import detect_two_stage, plate_score_maps
 from dlrobo_grasp.search import candidates, object_mask
-from dlrobo_grasp.training import FOCAL_PX, TRAIN_PER_LABEL, DetectorPair, fingerprint, load_cases, train_pair
+from dlrobo_grasp.training import (
+    FOCAL_PX,
+    TRAIN_PER_LABEL,
+    DetectorPair,
+    fingerprint,
+    load_cases,
+    skipped_note,
+    train_pair,
+)
 
 console = Console(stderr=True)
 
@@ -31,14 +39,17 @@ def train(data: Path, out: Path, regulariser: str, iterations: int, also: list[P
     say = console.print if rank == 0 else (lambda *_: None)
     index = cornell.scan(data)
     for extra in also or []:
-        index = cornell.CornellIndex(index.images + cornell.scan(extra).images)
+        more = cornell.scan(extra)
+        index = cornell.CornellIndex(
+            index.images + more.images, index.skipped_lines + more.skipped_lines, index.missing + more.missing
+        )
     start = time.perf_counter()
     labelled = load_cases(index)
     cases = labelled.capped()
     say(
         f"{len(labelled.labels)} rectangles from {len(index.images)} images, training on {len(cases.labels)} "
         f"({int(cases.labels.sum())} positive; at most {TRAIN_PER_LABEL} per label and image); "
-        f"skipped {labelled.skipped_nan} NaN rectangles and {labelled.skipped_images} unreadable images"
+        + skipped_note(index, labelled)
     )
     if world > 1:
         say(f"data-parallel training on {world} ranks (torchrun)")

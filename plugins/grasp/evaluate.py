@@ -40,7 +40,7 @@ from dlrobo_grasp.features import MODALITY_OF_CHANNEL, PATCH, RectangleFeatures,
 from dlrobo_grasp.network import GraspNetwork, NetworkConfig, finetune, pretrain
 from dlrobo_grasp.rectangles import GraspRectangle, point_metric, rectangle_metric
 from dlrobo_grasp.search import candidates, object_mask
-from dlrobo_grasp.training import FOCAL_PX, LARGE, SMALL, Cases, fingerprint, load_cases, read_image
+from dlrobo_grasp.training import FOCAL_PX, LARGE, SMALL, Cases, fingerprint, load_cases, read_image, skipped_note
 
 POINT_PX = 20.0
 TOP = 100
@@ -215,7 +215,7 @@ def run(data: Path, iterations: int = 100, folds: int = 5, seed: int = 0, log: C
     index = cornell.scan(data)
     cases = load_cases(index)
     judge = TrialJudge.for_data(data)
-    log(f"{len(cases.labels)} rectangles from {len(index.images)} images"
+    log(f"{len(cases.labels)} rectangles from {len(index.images)} images ({skipped_note(index, cases)})"
         + ("; detections are also executed in simulation" if judge else ""))  # fmt: skip
     splits = _splits(index, folds, seed)
     recognition: dict[str, list[float]] = {}

@@ -42,6 +42,7 @@ class Cases:
     image_of_case: np.ndarray  # (M,) index into the CornellIndex
     skipped_nan: int = 0
     skipped_images: int = 0
+    skipped_featureless: int = 0
 
     def take(self, keep: np.ndarray) -> Cases:
         """The cases selected by a boolean mask or index array."""
@@ -106,8 +107,27 @@ def load_cases(index: cornell.CornellIndex, images: list[int] | None = None) -> 
             f"rectangles with NaN corners and {featureless} without features skipped)"
         )
     return Cases(
-        np.stack(vals), np.stack(masks), np.stack(psis), np.array(labels), np.array(owners), skipped_nan, skipped_images
+        np.stack(vals),
+        np.stack(masks),
+        np.stack(psis),
+        np.array(labels),
+        np.array(owners),
+        skipped_nan,
+        skipped_images,
+        featureless,
     )
+
+
+def skipped_note(index: cornell.CornellIndex, cases: Cases) -> str:
+    """Everything reading a Cornell directory skipped, counted, for the train and eval logs."""
+    parts = [f"{cases.skipped_nan} NaN rectangles", f"{cases.skipped_images} unreadable images"]
+    if cases.skipped_featureless:
+        parts.append(f"{cases.skipped_featureless} rectangles without features (off the frame or no depth)")
+    if index.missing:
+        parts.append(f"{len(index.missing)} images lacking their point cloud or cpos file")
+    if index.skipped_lines:
+        parts.append(f"{index.skipped_lines} malformed lines of z.txt or backgroundMapping.txt")
+    return "skipped " + ", ".join(parts)
 
 
 @dataclass
