@@ -10,8 +10,6 @@ from dlrobo.errors import BadInputError
 from dlrobo.files import atomic_write_bytes
 from dlrobo.types import CameraIntrinsics, RGBDFrame
 
-DEPTH_PNG_MAX_M = 65.535  # uint16 millimetres
-
 
 def depth_to_mm(depth_m: np.ndarray) -> np.ndarray:
     """Metres (NaN = missing) to uint16 millimetres (0 = missing), rounded, saturating at 65.535 m."""

@@ -156,9 +156,6 @@ class BPNetwork:
         start = (self.n_models + model) * self.regions
         return slice(start, start + self.regions)
 
-    def psi_index(self, model: int) -> slice:
-        return slice(model * self.regions, (model + 1) * self.regions)
-
 
 def _neighbour_pairs(grid: RegionGrid) -> tuple[np.ndarray, np.ndarray]:
     idx = np.arange(grid.rows * grid.cols).reshape(grid.rows, grid.cols)

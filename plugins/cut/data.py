@@ -177,7 +177,3 @@ class Scaling:
 
     def to_dict(self) -> dict:
         return {"position": self.position.tolist(), "force": self.force.tolist()}
-
-    @classmethod
-    def from_dict(cls, d: dict) -> Scaling:
-        return cls(np.asarray(d["position"], float), np.asarray(d["force"], float))
