@@ -145,6 +145,7 @@ def test_train_and_detect_through_the_cli(tiny, tmp_path):
     assert result.exit_code == 0, result.output
     card = json.loads(model.with_suffix(".json").read_text())
     assert card["cases"] > 0 and card["small"]["hidden"] == [50, 50] and card["large"]["hidden"] == [200, 200]
+    assert not model.with_suffix(".partial").exists()  # the phases kept for a resume go once the pair is written
     both = tmp_path / "both"
     result = runner.invoke(app, ["grasp", "train", str(tiny), str(both), "--iterations", "1", "--also", str(tiny)])
     assert result.exit_code == 0, result.output
@@ -369,3 +370,4 @@ def test_train_under_torchrun_writes_one_pair(tiny, tmp_path):
     assert "data-parallel training on 2 ranks" in result.stderr and result.stderr.count("wrote ") == 1
     card = json.loads(model.with_suffix(".json").read_text())
     assert card["ranks"] == 2 and card["large"]["hidden"] == [200, 200]
+    assert not model.with_suffix(".partial").exists()

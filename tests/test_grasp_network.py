@@ -106,3 +106,48 @@ def test_eval_fit_picks_the_weight_decay_on_validation(monkeypatch):
     picked = evaluate.fit_network(train, val, (8, 8), variant, 20, 0)
     picked_acc = ((picked.score(val.values, val.masks, val.psi) > 0) == val.labels).mean()
     assert picked.net.config.finetune_decay == 1e-6 and picked_acc > flat_acc + 0.2
+
+
+def test_train_pair_resumes_at_the_phase_it_was_killed_in_and_gives_the_same_pair(tmp_path, monkeypatch):
+    import numpy as np
+
+    from dlrobo_grasp import training
+
+    rng = np.random.default_rng(0)
+    values = rng.normal(size=(40, 7, 24, 24)).astype(np.float32)
+    masks = np.ones(values.shape, bool)
+    cases = training.Cases(values, masks, np.ones(values.shape, np.float32), np.arange(40) % 2, np.arange(40))
+    whole = training.train_pair(cases, iterations=2)
+
+    calls = []
+    real_finetune = training.finetune
+
+    def killed_in_the_large_networks_finetuning(net, *args):
+        calls.append("finetune")
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real_finetune(net, *args)
+
+    monkeypatch.setattr(training, "finetune", killed_in_the_large_networks_finetuning)
+    with pytest.raises(KeyboardInterrupt):
+        training.train_pair(cases, iterations=2, work=tmp_path)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "large-pretrain.safetensors", "small-finetune.safetensors", "small-pretrain.safetensors"
+    ]  # fmt: skip
+    monkeypatch.setattr(training, "finetune", real_finetune)
+    pretrained = []
+    monkeypatch.setattr(training, "pretrain", lambda *a: pretrained.append(a))
+    lines = []
+    resumed = training.train_pair(cases, iterations=2, work=tmp_path, log=lines.append)
+    assert pretrained == [] and len(lines) == 3 and "large network: pretrain read back" in lines[-1]
+    for a, b in ((whole.small, resumed.small), (whole.large, resumed.large)):
+        for (name, p), q in zip(a.named_parameters(), b.parameters(), strict=True):
+            assert torch.equal(p, q), name
+    monkeypatch.setattr(training, "pretrain", pretrain)
+    (tmp_path / "small-pretrain.safetensors").write_bytes(b"truncated")  # a corrupt phase is recomputed
+    lines.clear()
+    training.train_pair(cases, iterations=2, work=tmp_path, log=lines.append)
+    assert len(lines) == 3 and not any("small network: pretrain" in line for line in lines)
+    lines.clear()
+    other = training.train_pair(cases, iterations=3, work=tmp_path, log=lines.append)  # other settings: all anew
+    assert lines == [] and not torch.equal(other.large.w1, whole.large.w1)

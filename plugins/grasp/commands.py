@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shutil
 import time
 from pathlib import Path
 
@@ -30,7 +31,9 @@ console = Console(stderr=True)
 
 
 def train(data: Path, out: Path, regulariser: str, iterations: int, also: list[Path] | None = None) -> Path:
-    """Train the pair on `data` and the datasets `also`, their images one list in that order. Under
+    """Train the pair on `data` and the datasets `also`, their images one list in that order. Each finished
+    phase (pre-training, fine-tuning; small, then large network) is kept in OUT.partial/ until the pair is
+    written, so the same command after a kill resumes at the phase it was in. Under
     torchrun (`torchrun --nproc-per-node N $(which dlrobo) grasp train ...`) the ranks share the training
     rectangles (`dlrobo.distributed`) and rank 0 alone prints and writes."""
     from dlrobo import distributed  # noqa: PLC0415
@@ -53,7 +56,8 @@ def train(data: Path, out: Path, regulariser: str, iterations: int, also: list[P
     )
     if world > 1:
         say(f"data-parallel training on {world} ranks (torchrun)")
-    pair = train_pair(cases, regulariser=regulariser, iterations=iterations)
+    work = Path(out).with_suffix(".partial")  # each finished phase, until the pair is written
+    pair = train_pair(cases, regulariser=regulariser, iterations=iterations, work=work, log=say, write=rank == 0)
     if rank != 0:
         distributed.barrier()  # rank 0 writes the pair
         return Path(out)
@@ -68,6 +72,7 @@ def train(data: Path, out: Path, regulariser: str, iterations: int, also: list[P
         "ranks": world,
     }
     path = pair.save(out, card)
+    shutil.rmtree(work, ignore_errors=True)
     console.print(f"wrote {path} (+ .json card)")
     distributed.barrier()
     return path

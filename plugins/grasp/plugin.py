@@ -101,7 +101,7 @@ class GraspTask(Task):
                 list[Path] | None, typer.Option(help="Another dataset to train on as well (repeatable).")
             ] = None,
         ) -> None:
-            """Pre-train (sparse auto-encoder) and fine-tune the 50- and 200-unit networks."""
+            """Pre-train (sparse auto-encoder) and fine-tune the 50- and 200-unit networks (resumes after a kill)."""
             from dlrobo_grasp.commands import train as run_training  # noqa: PLC0415
 
             run_training(data, out, regulariser.value, iterations, also)

@@ -15,12 +15,14 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from dlrobo import distributed
 from dlrobo.errors import BadInputError
 from dlrobo.files import atomic_write_bytes, atomic_write_json
 from dlrobo_grasp import cornell
@@ -198,13 +200,27 @@ def fingerprint(index: cornell.CornellIndex) -> str:
     return h.hexdigest()[:16]
 
 
-def train_pair(cases: Cases, regulariser: str = "group_l0_max", iterations: int = 200, seed: int = 0) -> DetectorPair:
+def train_pair(
+    cases: Cases,
+    regulariser: str = "group_l0_max",
+    iterations: int = 200,
+    seed: int = 0,
+    work: Path | None = None,
+    log: Callable[[str], None] = lambda _: None,
+    write: bool = True,
+) -> DetectorPair:
+    """Pre-train and fine-tune the small, then the large network. With `work`, each finished phase's weights
+    are kept there (`write`: this process writes them; under torchrun rank 0 alone), and a rerun on the same
+    cases with the same settings reads the finished phases back instead of recomputing them."""
     scaler = InputScaler.fit(cases.values, cases.masks)
     x = torch.from_numpy(scaler(cases.values, cases.masks))
     psi = torch.from_numpy(cases.psi.reshape(len(cases.psi), -1))
     y = torch.from_numpy(cases.labels).float()
+    digest = hashlib.sha256()
+    for t in (x, psi, y):
+        digest.update(t.numpy().tobytes())
     nets = []
-    for hidden in (SMALL, LARGE):
+    for name, hidden in (("small", SMALL), ("large", LARGE)):
         cfg = NetworkConfig(
             hidden=hidden,
             regulariser=regulariser,
@@ -213,7 +229,36 @@ def train_pair(cases: Cases, regulariser: str = "group_l0_max", iterations: int 
             seed=seed,
         )
         net = GraspNetwork(x.shape[1], UNIT_MODALITY, cfg)
-        pretrain(net, x, psi)
-        finetune(net, x, psi, y)
+        key = {"cases": digest.hexdigest(), "config": asdict(cfg), "ranks": distributed.rank_and_world()[1]}
+        for phase, run, data in (("pretrain", pretrain, (x, psi)), ("finetune", finetune, (x, psi, y))):
+            path = None if work is None else Path(work) / f"{name}-{phase}.safetensors"
+            if path is not None and _read_phase(path, net, key):
+                log(f"{name} network: {phase} read back from {path}")
+                continue
+            run(net, *data)
+            if path is not None and write:
+                _write_phase(path, net, key)
         nets.append(net)
     return DetectorPair(scaler, *nets)
+
+
+def _write_phase(path: Path, net: GraspNetwork, key: dict) -> None:
+    from safetensors.torch import save  # noqa: PLC0415
+
+    tensors = {k: v.detach().contiguous() for k, v in net.named_parameters()}
+    atomic_write_bytes(path, save(tensors, metadata={"key": json.dumps(key, sort_keys=True)}))
+
+
+def _read_phase(path: Path, net: GraspNetwork, key: dict) -> bool:
+    """Load a finished phase into `net` when `path` holds one for `key`; False when absent, stale or corrupt."""
+    from safetensors import safe_open  # noqa: PLC0415
+
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            if (f.metadata() or {}).get("key") != json.dumps(key, sort_keys=True):
+                return False
+            params = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118 - safe_open is no mapping
+        net.load_state_dict(params, strict=False)
+    except Exception:  # noqa: BLE001 - absent, truncated or from another network: recompute the phase
+        return False
+    return set(params) == set(dict(net.named_parameters()))
