@@ -74,6 +74,7 @@ def test_train_eval_and_bench_end_to_end_on_tiny_data(app, avoid_tiny, tmp_path)
     assert result.exit_code == 0, result.output
     card = json.loads(bundle.with_suffix(".json").read_text())
     assert len(card["models"]) == 32 and len(card["shared_models"]) == 24 and card["dataset"]["preset"] == "tiny"
+    assert card["image_size"] == [320, 240]  # what `avoid detect` rescales other images to
 
     out, doc_path = tmp_path / "results", tmp_path / "eval.json"
     args = [
@@ -217,3 +218,25 @@ def test_cell_feature_probe_sees_only_its_region_and_runs_the_pipeline(avoid_tin
         assert 0.0 <= r["fillable_recall"] <= 1.0 and r["gain"][1] == pytest.approx(r["mrf"][1] - r["local"][1])
     bad = subprocess.run([sys.executable, str(script), str(tmp_path / "none")], capture_output=True, text=True)
     assert bad.returncode == 2 and "error:" in bad.stderr
+
+
+def test_detect_rescales_another_size_to_the_training_images_width(app, tmp_path):
+    import cv2
+
+    frame = cv2.imread(str(BENCH_FRAME))
+    big = tmp_path / "big.png"
+    cv2.imwrite(str(big), cv2.resize(frame, None, fx=2, fy=2, interpolation=cv2.INTER_NEAREST))
+    maps = {}
+    for name, path in (("as trained", BENCH_FRAME), ("twice the size", big)):
+        out = tmp_path / f"{name}.json"
+        result = runner.invoke(app, ["avoid", "detect", str(path), "--compute", "cpu", "--json", str(out)])
+        assert result.exit_code == 0, result.output
+        maps[name] = json.loads(out.read_text())
+    assert maps["twice the size"]["resized_from"] == [640, 480] and maps["as trained"]["resized_from"] is None
+    assert "rescaled from 640x480 to 320x240" in result.output
+    # area averaging undoes the 2x nearest-neighbour enlargement exactly, so the map is the same
+    assert maps["twice the size"]["obstacle_map"] == maps["as trained"]["obstacle_map"]
+    thumbnail = tmp_path / "thumbnail.png"
+    cv2.imwrite(str(thumbnail), cv2.resize(frame, (32, 24)))
+    result = runner.invoke(app, ["avoid", "detect", str(thumbnail)])
+    assert result.exit_code == 2 and "too small" in result.stderr

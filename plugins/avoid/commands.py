@@ -23,7 +23,7 @@ from dlrobo.workers import Pool
 from dlrobo_avoid import dataset as ds
 from dlrobo_avoid.bp import float_bp, local_labels, psi_rates_ramp, spiking_bp
 from dlrobo_avoid.experiment import CARDINALITIES, Bundle, Frames, evaluate, load_frames, train_bundle
-from dlrobo_avoid.features import region_features
+from dlrobo_avoid.features import RegionGrid, region_features
 
 console = Console(stderr=True)
 ChipFor = Callable[[int], object]
@@ -60,7 +60,9 @@ def train_models(data: Path, out: Path, chip_for: ChipFor) -> Bundle:
         frames = load_frames(Path(data), progress=update)
         bundle = train_bundle(frames, chip_for(max(CARDINALITIES)), progress=update)
     _say_skipped(frames)
-    card = {"command": command_line(), "dataset": _dataset_meta(Path(data)), "skipped_images": frames.skipped}
+    height, width = frames.images[0].shape[:2]
+    card = {"command": command_line(), "dataset": _dataset_meta(Path(data)), "skipped_images": frames.skipped,
+            "image_size": [width, height]}  # fmt: skip
     path = bundle.save(Path(out), card)
     console.print(f"wrote {path} (+ .json card); BP tuned: {bundle.tuned}")
     return bundle
@@ -144,8 +146,19 @@ def obstacle_maps(rgb: np.ndarray, bundle: Bundle, cardinality: int, chip, share
 def detect_image(
     image: Path, chip, cardinality: int, models: Path, png: Path | None, json_out: Path | None, shared: bool = False
 ) -> dict:
+    import cv2  # noqa: PLC0415
+
     bundle = Bundle.load(models)
     rgb = read_colour(image)
+    # the features (8 px cells, Gabor and DoG scales in pixels) are those of the training images' scale, so
+    # another size is rescaled to their width, its aspect ratio kept (bundles before the card said: 320x240)
+    trained_width = int(bundle.card.get("image_size", ds.IMAGE_SIZE)[0])
+    original = rgb.shape[1], rgb.shape[0]
+    RegionGrid.of(original[1], original[0])  # a thumbnail is refused, not blown up
+    if original[0] != trained_width:
+        height = max(1, round(original[1] * trained_width / original[0]))
+        shrink = original[0] > trained_width
+        rgb = cv2.resize(rgb, (trained_width, height), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
     start = time.perf_counter()
     maps, run = obstacle_maps(rgb, bundle, cardinality, chip, shared)
     seconds = time.perf_counter() - start
@@ -157,6 +170,8 @@ def detect_image(
         "compute": "cpu (float BP)" if chip is None else getattr(chip, "name", "spiking"),
         "cardinality": cardinality,
         "weights": "shared" if shared else "support",
+        "image_size": [rgb.shape[1], rgb.shape[0]],
+        "resized_from": None if original[0] == rgb.shape[1] else list(original),
         "obstacle_fraction": float(combined.mean()),
         "per_class_fraction": {c: float(v.mean()) for c, v in labels.items()},
         "grid": list(combined.shape),
@@ -170,8 +185,13 @@ def detect_image(
         atomic_write_json(json_out, {**result, "obstacle_map": combined.astype(int).tolist()})
     classes = ", ".join(f"{c} {v:.0%}" for c, v in result["per_class_fraction"].items())
     energy = "" if run is None else f", {result['spikes']} spikes, {result['energy_uj']:.2f} uJ"
+    resized = (
+        ""
+        if result["resized_from"] is None
+        else " (rescaled from {}x{} to {}x{})".format(*original, *result["image_size"])
+    )
     print(
-        f"{image}: {result['obstacle_fraction']:.0%} of regions are obstacles ({classes}); "
+        f"{image}{resized}: {result['obstacle_fraction']:.0%} of regions are obstacles ({classes}); "
         f"{seconds * 1000:.1f} ms on {result['compute']}{energy}"
     )
     return result

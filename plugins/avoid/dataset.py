@@ -29,6 +29,7 @@ from dlrobo.workers import Pool, map_jobs
 
 FORMAT, VERSION = "dlrobo-avoid-dataset", 1
 CLASSES = ("trees", "buildings", "poles", "fences")
+IMAGE_SIZE = (320, 240)  # width, height of every image `generate` renders (dlrobo_sapien.outdoor's camera)
 THESIS_MIX = {"trees": 63, "buildings": 45, "poles": 10, "fences": 10}  # sec. 4.6.1
 PRESETS = {
     "thesis": {c: 2 * n for c, n in THESIS_MIX.items()},  # twice the thesis's 128 images, same mix

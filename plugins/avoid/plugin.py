@@ -89,7 +89,10 @@ class AvoidTask(Task):
         @app.command("detect")
         def detect(
             ctx: typer.Context,
-            image: Annotated[Path, typer.Argument(help="Colour image (any size >= 40x40; 320x240 as trained).")],
+            image: Annotated[
+                Path,
+                typer.Argument(help="Colour image, rescaled to the training images' width (320 px) if it differs."),
+            ],
             compute: Annotated[str, typer.Option(help="neurochip, or cpu for float belief propagation.")] = "neurochip",
             cardinality: Annotated[int, typer.Option(help="Model cardinality: 110, 8, 5 or 3.")] = 8,
             shared_weights: Annotated[
