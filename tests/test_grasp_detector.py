@@ -128,3 +128,25 @@ def test_plate_score_maps_keep_the_best_score_at_each_plate_centre():
     assert right[5, 25] == np.float32(0.9) and left[5, 0] == 0.0
     assert left[42, 40] == np.float32(0.8) and left[40, 43] == 0.0  # within the radius only
     assert left[40, 60] == 0.0 and right[40, 40] == 0.0
+
+
+def test_a_frame_of_another_width_is_searched_at_640_px_and_answered_in_its_own_pixels(tmp_path):
+    import cv2
+
+    from dlrobo_grasp.commands import SAMPLE, detect
+    from dlrobo_grasp.plugin import SHIPPED_DETECTOR
+
+    rgb, depth = SAMPLE / "sample_rgb.png", SAMPLE / "sample_depth.png"
+    big_rgb, big_depth = tmp_path / "rgb.png", tmp_path / "depth.png"
+    for src, dst, flags in ((rgb, big_rgb, cv2.IMREAD_COLOR), (depth, big_depth, cv2.IMREAD_UNCHANGED)):
+        cv2.imwrite(
+            str(dst), cv2.resize(cv2.imread(str(src), flags), None, fx=2, fy=2, interpolation=cv2.INTER_NEAREST)
+        )
+    shown = tmp_path / "grasp.png"
+    native = detect(rgb, depth, None, "pr2", SHIPPED_DETECTOR, None, None)
+    doubled = detect(big_rgb, big_depth, None, "pr2", SHIPPED_DETECTOR, None, shown)
+    # area averaging and nearest-neighbour sampling undo the enlargement exactly: the same search, twice the pixels
+    assert doubled["searched_size"] == [640, 480] and doubled["focal_px"] == 2 * native["focal_px"] == 1160.0
+    assert doubled["candidates"] == native["candidates"]
+    assert np.allclose(doubled["rectangle"], 2 * np.array(native["rectangle"]), atol=0.02)
+    assert cv2.imread(str(shown)).shape == (960, 1280, 3)

@@ -16,6 +16,7 @@ from dlrobo.frames import encode_png, read_colour
 from dlrobo.workers import Pool
 from dlrobo_grasp import cornell
 from dlrobo_grasp.detector import detect_two_stage, plate_score_maps
+from dlrobo_grasp.rectangles import GraspRectangle
 from dlrobo_grasp.search import candidates, object_mask
 from dlrobo_grasp.training import (
     FOCAL_PX,
@@ -142,7 +143,13 @@ def detect(
     json_out: Path | None,
     png: Path | None,
     score_map: Path | None = None,
+    focal_px: float | None = None,
 ) -> dict:
+    """The best grasp of one frame. The search space is the thesis's, in pixels of a 640 px wide frame (10 px
+    steps, 10-90 px sizes), so a frame of another width is searched rescaled to 640 px (depth by nearest
+    neighbour, so missing returns stay missing) and the rectangle is given in the frame's own pixels. The
+    focal length (of the frame as given) converts the gripper's opening in metres to pixels and scales the
+    normals; without one, a Kinect's field of view (FOCAL_PX at 640 px) is assumed."""
     import cv2  # noqa: PLC0415
 
     pair = DetectorPair.load(model)
@@ -153,11 +160,25 @@ def detect(
     if not np.isfinite(depth).any():
         raise BadInputError("the depth image has no valid pixel")
     bg = None if background is None else read_colour(background, "background image")
+    if bg is not None and bg.shape != rgb.shape:
+        raise BadInputError(f"background {bg.shape[:2]} and colour {rgb.shape[:2]} images differ in size")
+    scale = cornell.WIDTH / rgb.shape[1]  # to the search's frame
+    if focal_px is None:
+        focal_px = FOCAL_PX / scale
+    elif focal_px <= 0:
+        raise BadInputError(f"--focal-px must be positive, got {focal_px}")
     start = time.perf_counter()
-    rows = candidates(object_mask(rgb, bg, depth), depth, FOCAL_PX, gripper)
-    det = detect_two_stage(pair.small, pair.large, pair.scaler, rgb, depth, rows, FOCAL_PX)
+    work_rgb, work_depth, work_bg = rgb, depth, bg
+    if scale != 1.0:
+        size = (cornell.WIDTH, max(1, round(rgb.shape[0] * scale)))
+        colour = cv2.INTER_AREA if scale < 1.0 else cv2.INTER_LINEAR
+        work_rgb = cv2.resize(rgb, size, interpolation=colour)
+        work_depth = cv2.resize(depth, size, interpolation=cv2.INTER_NEAREST)
+        work_bg = None if bg is None else cv2.resize(bg, size, interpolation=colour)
+    rows = candidates(object_mask(work_rgb, work_bg, work_depth), work_depth, focal_px * scale, gripper)
+    det = detect_two_stage(pair.small, pair.large, pair.scaler, work_rgb, work_depth, rows, focal_px * scale)
     seconds = time.perf_counter() - start
-    r = det.rectangle
+    r = GraspRectangle(det.rectangle.corners / scale)
     result = {
         "rectangle": r.corners.round(2).tolist(),
         "center_px": r.center.round(2).tolist(),
@@ -168,13 +189,17 @@ def detect(
         "candidates": int(len(rows)),
         "seconds": seconds,
         "gripper": gripper,
+        "focal_px": focal_px,
+        "searched_size": [work_rgb.shape[1], work_rgb.shape[0]],
     }
     if json_out:
         atomic_write_json(json_out, result)
     if png:
         atomic_write_bytes(png, encode_png(_draw_grasp(rgb[..., ::-1].copy(), r, (0, 0, 255))))
     if score_map:
-        left, right = plate_score_maps(rows, det.first_pass, depth.shape)
+        left, right = plate_score_maps(rows, det.first_pass, work_depth.shape)
+        if scale != 1.0:
+            left, right = (cv2.resize(m, depth.shape[::-1], interpolation=cv2.INTER_NEAREST) for m in (left, right))
         grey = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY).astype(np.float32) * 0.5
         img = np.repeat(grey[..., None], 3, axis=2)  # BGR: red for the left plate, blue for the right
         for channel, best in ((2, left), (0, right)):  # the maxima saturate: shown as log-odds 0 .. 10

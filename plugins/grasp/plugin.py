@@ -13,7 +13,7 @@ from typing import Annotated
 import typer
 
 from dlrobo.compose import open_backend, registry_of
-from dlrobo.task import Task
+from dlrobo.task import Task, finite
 from dlrobo.workers import RAY_HELP, Pool
 
 
@@ -121,12 +121,19 @@ class GraspTask(Task):
             score_map: Annotated[
                 Path | None, typer.Option(help="Write the score map of Fig. 2.10 (best score per plate centre).")
             ] = None,
+            focal_px: Annotated[
+                float | None,
+                typer.Option(
+                    parser=finite,
+                    help="Camera focal length, px (default: a Kinect's 57 deg view at the frame's width).",
+                ),
+            ] = None,
         ) -> None:
             """Detect the best grasp rectangle in one RGB-D frame (two-stage cascade)."""
             from dlrobo_grasp.commands import detect as run_detection  # noqa: PLC0415
 
             detector = model or SHIPPED_DETECTOR
-            run_detection(rgb, depth, background, gripper.value, detector, json_out, png, score_map)
+            run_detection(rgb, depth, background, gripper.value, detector, json_out, png, score_map, focal_px)
 
         @app.command("eval")
         def evaluate(
