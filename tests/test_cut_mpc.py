@@ -178,3 +178,26 @@ def test_cut_rates_writes_the_table_beside_the_thesis(app, tmp_path):
     assert all(c["n"] == 1 and c["mean_cm_s"] > 0 for c in row["controllers"].values())
     assert row["controllers"]["DeepMPC"]["after_handover_cm_s"] > 0  # the MPC phase alone
     assert "thesis" in (tmp_path / "cut-control.md").read_text() and (tmp_path / "cut-control.png").is_file()
+
+
+def test_ctrl_c_during_a_cut_stops_both_processes_in_one_line(tmp_path):
+    """Ctrl-C reaches the whole process group: the control process says "interrupted" and exits 130, the
+    optimisation process (started with SIGINT ignored) prints no traceback, and the shared memory is freed."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    cmd = [sys.executable, "-m", "dlrobo", "cut", "run", "--material", "potato", "--seconds", "30"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    children = Path(f"/proc/{proc.pid}/task/{proc.pid}/children")
+    deadline = time.monotonic() + 120
+    while proc.poll() is None and time.monotonic() < deadline and not children.read_text().split():
+        time.sleep(0.05)  # until the optimisation process has been started
+    time.sleep(0.5)
+    os.killpg(proc.pid, signal.SIGINT)
+    output, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 130, output
+    assert "interrupted" in output and "Traceback" not in output and "leaked" not in output, output

@@ -31,6 +31,8 @@ width (2 cm: the 4 cm range of the data collection), lambda the margin:
 from __future__ import annotations
 
 import os
+import signal
+import threading
 import time
 from dataclasses import asdict, dataclass
 from multiprocessing import resource_tracker, shared_memory
@@ -188,6 +190,19 @@ class Shared:
             self.shm.unlink()
 
 
+def _start_ignoring_ctrl_c(proc) -> None:
+    """Start `proc` with SIGINT ignored from its first instruction (a spawned Python keeps an ignored SIGINT
+    ignored), so that Ctrl-C, which reaches the whole process group, leaves the stopping to this process."""
+    if threading.current_thread() is not threading.main_thread():
+        proc.start()
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        proc.start()
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 def optimise_forever(shm_name: str, lock, model_path: str, cost: dict, force_limit_n: float) -> None:
     """The optimisation process: loads the model, then improves the plan until told to stop."""
     import torch  # noqa: PLC0415
@@ -284,8 +299,8 @@ class ControlLoop:
             daemon=True,
         )
         shared.words[_LIMIT] = iterations_per_sample  # real: at most this many per sample; lockstep: exactly
-        proc.start()
         try:
+            _start_ignoring_ctrl_c(proc)
             while True:  # the optimiser has loaded its model
                 with lock:
                     if shared.words[_READY]:
@@ -333,12 +348,15 @@ class ControlLoop:
             result.optimiser_hz = float(iterations / wall) if clock == "real" else None
             return result
         finally:
-            with lock:
-                shared.words[_STOP] = 1.0
-            proc.join(timeout=10)
-            if proc.is_alive():
-                proc.terminate()
-            shared.close(unlink=True)
+            try:
+                with lock:
+                    shared.words[_STOP] = 1.0
+                if proc.pid is not None:  # started
+                    proc.join(timeout=10)
+                    if proc.is_alive():
+                        proc.terminate()
+            finally:  # even when a second Ctrl-C cuts the wait short
+                shared.close(unlink=True)
 
     def _run(self, name: str, material: str, command, publish, realtime: bool = False) -> CutResult:
         backend = self.backend
