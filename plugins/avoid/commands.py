@@ -185,11 +185,8 @@ def detect_image(
         atomic_write_json(json_out, {**result, "obstacle_map": combined.astype(int).tolist()})
     classes = ", ".join(f"{c} {v:.0%}" for c, v in result["per_class_fraction"].items())
     energy = "" if run is None else f", {result['spikes']} spikes, {result['energy_uj']:.2f} uJ"
-    resized = (
-        ""
-        if result["resized_from"] is None
-        else " (rescaled from {}x{} to {}x{})".format(*original, *result["image_size"])
-    )
+    w, h = result["image_size"]
+    resized = "" if result["resized_from"] is None else f" (rescaled from {original[0]}x{original[1]} to {w}x{h})"
     print(
         f"{image}{resized}: {result['obstacle_fraction']:.0%} of regions are obstacles ({classes}); "
         f"{seconds * 1000:.1f} ms on {result['compute']}{energy}"
