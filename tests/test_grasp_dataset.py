@@ -371,3 +371,33 @@ def test_train_under_torchrun_writes_one_pair(tiny, tmp_path):
     card = json.loads(model.with_suffix(".json").read_text())
     assert card["ranks"] == 2 and card["large"]["hidden"] == [200, 200]
     assert not model.with_suffix(".partial").exists()
+
+
+def test_an_eval_killed_while_training_resumes_at_the_network_it_was_training(tiny, tmp_path, monkeypatch):
+    from dlrobo_grasp import evaluate as ev
+
+    settings = {"iterations": 2, "folds": 2, "max_images": 1, "log": lambda _: None}
+    pretrained, real_pretrain, real_finetune = [], ev.pretrain, ev.finetune
+    monkeypatch.setattr(ev, "pretrain", lambda *a: pretrained.append(1) or real_pretrain(*a))
+    whole = ev.run(tiny, work=tmp_path / "whole", **settings)
+    networks = len(pretrained)
+    per_network = len(ev.FINETUNE_DECAYS) * len(ev.FINETUNE_SEGMENTS)  # fine-tuning runs of one network
+    calls = []
+
+    def killed_in_the_fourth_network(*args):
+        calls.append(1)
+        if len(calls) > 3 * per_network:
+            raise KeyboardInterrupt
+        return real_finetune(*args)
+
+    monkeypatch.setattr(ev, "finetune", killed_in_the_fourth_network)
+    with pytest.raises(KeyboardInterrupt):
+        ev.run(tiny, work=tmp_path / "killed", **settings)
+    kept = list((tmp_path / "killed" / "networks").glob("*/*.safetensors"))
+    assert len(kept) == 3  # in the first fold this tiny set has (its fold 0 is too small)
+    monkeypatch.setattr(ev, "finetune", real_finetune)
+    pretrained.clear()
+    resumed = ev.run(tiny, work=tmp_path / "killed", **settings)
+    assert len(pretrained) == networks - 3  # the three kept networks were not trained again
+    assert resumed["detection"] == whole["detection"] and resumed["recognition"] == whole["recognition"]
+    assert not (tmp_path / "killed" / "networks").exists()  # gone once the folds' records are saved

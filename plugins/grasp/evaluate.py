@@ -18,12 +18,15 @@ fraction of each modality.
 
 from __future__ import annotations
 
+import contextlib
 import copy
+import hashlib
 import io
 import json
+import shutil
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -40,7 +43,18 @@ from dlrobo_grasp.features import MODALITY_OF_CHANNEL, PATCH, RectangleFeatures,
 from dlrobo_grasp.network import GraspNetwork, NetworkConfig, finetune, pretrain
 from dlrobo_grasp.rectangles import GraspRectangle, point_metric, rectangle_metric
 from dlrobo_grasp.search import candidates, object_mask
-from dlrobo_grasp.training import FOCAL_PX, LARGE, SMALL, Cases, fingerprint, load_cases, read_image, skipped_note
+from dlrobo_grasp.training import (
+    FOCAL_PX,
+    LARGE,
+    SMALL,
+    Cases,
+    fingerprint,
+    load_cases,
+    load_weights,
+    read_image,
+    save_weights,
+    skipped_note,
+)
 
 POINT_PX = 20.0
 TOP = 100
@@ -165,12 +179,32 @@ class Scorer:
             return self.net(self.inputs(values, masks, psi)).numpy()
 
 
-def fit_network(train: Cases, val: Cases, hidden, variant: Variant, iterations: int, seed: int) -> Scorer:
+@dataclass(frozen=True)
+class NetworkStore:
+    """The networks a fold has finished, kept in `directory` under the fold's `key` until the fold's record is
+    saved: a fold killed while training resumes at the network it was training."""
+
+    directory: Path
+    key: dict
+
+    def entry(self, hidden, variant: Variant) -> tuple[Path, dict]:
+        key = {**self.key, "hidden": list(hidden), "variant": asdict(variant)}
+        name = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
+        return self.directory / f"{name}.safetensors", key
+
+
+def fit_network(
+    train: Cases, val: Cases, hidden, variant: Variant, iterations: int, seed: int, store: NetworkStore | None = None
+) -> Scorer:
     train, val = _restrict(train, variant), _restrict(val, variant)
     scaler = InputScaler.fit(train.values, train.masks)
     cfg = NetworkConfig(hidden=hidden, regulariser=variant.regulariser, pretrain_iterations=iterations, seed=seed)
     net = GraspNetwork(7 * PATCH * PATCH, UNIT_MODALITY, cfg)
     scorer = Scorer(net, scaler, variant)
+    path, key = store.entry(hidden, variant) if store is not None else (None, None)
+    if path is not None and (kept := load_weights(path, net, key)) is not None:
+        net.config = replace(cfg, **kept["chosen"])  # the fine-tuning validation chose
+        return scorer
     x = torch.from_numpy(scaler(train.values, train.masks))
     psi = torch.from_numpy(train.psi.reshape(len(train.psi), -1)) if variant.mask_scaling else torch.ones_like(x)
     y = torch.from_numpy(train.labels).float()
@@ -187,6 +221,9 @@ def fit_network(train: Cases, val: Cases, hidden, variant: Variant, iterations: 
                 best = (acc, copy.deepcopy(net.state_dict()), net.config)
     net.load_state_dict(best[1])
     net.config = best[2]
+    if path is not None:
+        chosen = {"finetune_iterations": net.config.finetune_iterations, "finetune_decay": net.config.finetune_decay}
+        save_weights(path, net, key, {"chosen": chosen})
     return scorer
 
 
@@ -230,7 +267,8 @@ def run(data: Path, iterations: int = 100, folds: int = 5, seed: int = 0, log: C
     computed: dict[tuple[str, int], dict | None] = {}
     if pool.processes > 1 or pool.ray:
         threads = 1 if pool.ray else max(1, torch.get_num_threads() // pool.processes)
-        jobs = [(str(data), split, fold, folds, iterations, seed, max_images, threads)
+        jobs = [(str(data), split, fold, folds, iterations, seed, max_images, threads,
+                 None if work is None else _store(work, split, fold, key))
                 for (split, fold), record in done.items() if record is None]  # fmt: skip
         start = time.monotonic()
         for split, fold, record, lines in map_jobs(_fold_job, jobs, pool):
@@ -249,7 +287,9 @@ def run(data: Path, iterations: int = 100, folds: int = 5, seed: int = 0, log: C
             elif (record := done[(split, fold)]) is not None:
                 log(f"{split}-wise fold {fold + 1}/{folds}: read back from {work}")
             else:
-                record = _fold(index, cases, split, fold_of, fold, folds, iterations, seed, max_images, judge, log)
+                store = None if work is None else _store(work, split, fold, key)
+                record = _fold(index, cases, split, fold_of, fold, folds, iterations, seed, max_images, judge, log,
+                               store)  # fmt: skip
                 if record is not None and work is not None:
                     _save_fold(work, split, fold, key, record)
             if record is None:
@@ -278,13 +318,17 @@ def run(data: Path, iterations: int = 100, folds: int = 5, seed: int = 0, log: C
 
 def _fold_job(job: tuple) -> tuple[str, int, dict | None, list[str]]:
     """One fold in a worker process: (split, fold, its record, its log lines)."""
-    data, split, fold, folds, iterations, seed, max_images, threads = job
+    data, split, fold, folds, iterations, seed, max_images, threads, store = job
     torch.set_num_threads(threads)
     index = cornell.scan(Path(data))
     lines: list[str] = []
     record = _fold(index, load_cases(index), split, _splits(index, folds, seed)[split], fold, folds, iterations, seed,
-                   max_images, TrialJudge.for_data(Path(data)), lines.append)  # fmt: skip
+                   max_images, TrialJudge.for_data(Path(data)), lines.append, store)  # fmt: skip
     return split, fold, record, lines
+
+
+def _store(work: Path, split: str, fold: int, key: dict) -> NetworkStore:
+    return NetworkStore(Path(work) / "networks" / f"{split}-{fold}", {**key, "split": split, "fold": fold})
 
 
 def _fold_paths(work: Path, split: str, fold: int) -> tuple[Path, Path]:
@@ -313,9 +357,14 @@ def _save_fold(work: Path, split: str, fold: int, key: dict, record: dict) -> No
     np.savez(buffer, **record["features"])
     atomic_write_bytes(features_path, buffer.getvalue())
     atomic_write_json(record_path, {"key": key, **{k: v for k, v in record.items() if k != "features"}})  # last
+    networks = _store(work, split, fold, key).directory
+    shutil.rmtree(networks, ignore_errors=True)  # what the fold's networks decided is in its record now
+    with contextlib.suppress(OSError):
+        networks.parent.rmdir()  # once no fold is left half done
 
 
-def _fold(index, cases, split, fold_of, fold, folds, iterations, seed, max_images, judge, log) -> dict | None:
+def _fold(index, cases, split, fold_of, fold, folds, iterations, seed, max_images, judge, log,
+          store: NetworkStore | None = None) -> dict | None:  # fmt: skip
     """One fold's recognition accuracies, detection outcomes, example detections and learned features."""
     test_images = [i for i, f in enumerate(fold_of) if f == fold]
     train_images = [i for i, f in enumerate(fold_of) if f != fold]
@@ -340,11 +389,11 @@ def _fold(index, cases, split, fold_of, fold, folds, iterations, seed, max_image
         "SAE, separate layer-1 feat.": Variant("separate"),
         "SAE, no mask-based scaling": Variant(mask_scaling=False),
     }
-    large = {n: fit_network(train, val, LARGE, v, iterations, seed) for n, v in variants.items()}
-    small = fit_network(train, val, SMALL, Variant(), iterations, seed)
+    large = {n: fit_network(train, val, LARGE, v, iterations, seed, store) for n, v in variants.items()}
+    small = fit_network(train, val, SMALL, Variant(), iterations, seed, store)
     recognition: dict[str, float] = {}
     if split == "image":
-        recognition = _recognition(train, val, test, svm, large, iterations, seed)
+        recognition = _recognition(train, val, test, svm, large, iterations, seed, store)
         log("  recognition: " + ", ".join(f"{n} {v:.3f}" for n, v in recognition.items()))
     detection: dict[str, dict[str, list[float]]] = {}
     examples = []
@@ -392,7 +441,8 @@ RECOGNITION_ROWS = {  # Table 2.1 row -> the trained variant it reads (None: the
 }
 
 
-def _recognition(train: Cases, val: Cases, test: Cases, svm, large, iterations: int, seed: int) -> dict[str, float]:
+def _recognition(train: Cases, val: Cases, test: Cases, svm, large, iterations: int, seed: int,
+                 store: NetworkStore | None = None) -> dict[str, float]:  # fmt: skip
     """Tables 2.1 and 2.2 on one fold: the test rectangles' accuracy of each model."""
 
     def accuracy(scores: np.ndarray) -> float:
@@ -406,7 +456,7 @@ def _recognition(train: Cases, val: Cases, test: Cases, svm, large, iterations: 
         out[name] = accuracy(scores)
     out["RGB + Depth + Surf. Normals"] = out["Sparse AE, group reg."]
     for name, modalities in MODALITY_CHANNELS.items():
-        scorer = fit_network(train, val, LARGE, Variant(modalities=modalities), iterations, seed)
+        scorer = fit_network(train, val, LARGE, Variant(modalities=modalities), iterations, seed, store)
         seen = _restrict(test, scorer.variant)
         out[name] = accuracy(scorer.score(seen.values, seen.masks, seen.psi))
     return out

@@ -232,33 +232,40 @@ def train_pair(
         key = {"cases": digest.hexdigest(), "config": asdict(cfg), "ranks": distributed.rank_and_world()[1]}
         for phase, run, data in (("pretrain", pretrain, (x, psi)), ("finetune", finetune, (x, psi, y))):
             path = None if work is None else Path(work) / f"{name}-{phase}.safetensors"
-            if path is not None and _read_phase(path, net, key):
+            if path is not None and load_weights(path, net, key) is not None:
                 log(f"{name} network: {phase} read back from {path}")
                 continue
             run(net, *data)
             if path is not None and write:
-                _write_phase(path, net, key)
+                save_weights(path, net, key)
         nets.append(net)
     return DetectorPair(scaler, *nets)
 
 
-def _write_phase(path: Path, net: GraspNetwork, key: dict) -> None:
+def save_weights(path: Path, net: GraspNetwork, key: dict, extra: dict | None = None) -> None:
+    """A network's parameters (atomically) with the key of what decided them and `extra` facts about them."""
     from safetensors.torch import save  # noqa: PLC0415
 
     tensors = {k: v.detach().contiguous() for k, v in net.named_parameters()}
-    atomic_write_bytes(path, save(tensors, metadata={"key": json.dumps(key, sort_keys=True)}))
+    metadata = {"key": json.dumps(key, sort_keys=True), "extra": json.dumps(extra or {})}
+    atomic_write_bytes(path, save(tensors, metadata=metadata))
 
 
-def _read_phase(path: Path, net: GraspNetwork, key: dict) -> bool:
-    """Load a finished phase into `net` when `path` holds one for `key`; False when absent, stale or corrupt."""
+def load_weights(path: Path, net: GraspNetwork, key: dict) -> dict | None:
+    """Load what `save_weights` wrote for `key` into `net` and return its `extra`; None when the file is
+    absent, was written for another key, or is corrupt (the caller then computes the network anew)."""
     from safetensors import safe_open  # noqa: PLC0415
 
     try:
         with safe_open(str(path), framework="pt") as f:
-            if (f.metadata() or {}).get("key") != json.dumps(key, sort_keys=True):
-                return False
+            metadata = f.metadata() or {}
+            if metadata.get("key") != json.dumps(key, sort_keys=True):
+                return None
             params = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118 - safe_open is no mapping
+        own = dict(net.named_parameters())
+        if set(params) != set(own) or any(params[k].shape != v.shape for k, v in own.items()):
+            return None  # checked first: nothing is half loaded
         net.load_state_dict(params, strict=False)
-    except Exception:  # noqa: BLE001 - absent, truncated or from another network: recompute the phase
-        return False
-    return set(params) == set(dict(net.named_parameters()))
+        return json.loads(metadata.get("extra", "{}"))
+    except Exception:  # noqa: BLE001 - absent, truncated or from another network
+        return None
