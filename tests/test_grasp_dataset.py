@@ -400,4 +400,7 @@ def test_an_eval_killed_while_training_resumes_at_the_network_it_was_training(ti
     resumed = ev.run(tiny, work=tmp_path / "killed", **settings)
     assert len(pretrained) == networks - 3  # the three kept networks were not trained again
     assert resumed["detection"] == whole["detection"] and resumed["recognition"] == whole["recognition"]
-    assert not (tmp_path / "killed" / "networks").exists()  # gone once the folds' records are saved
+    pretrained.clear()
+    lines = []
+    ev.run(tiny, work=tmp_path / "killed", **{**settings, "max_images": 2, "log": lines.append})
+    assert any(" train, " in line for line in lines) and pretrained == []  # folds detected anew, nothing trained

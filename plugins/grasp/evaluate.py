@@ -18,12 +18,10 @@ fraction of each modality.
 
 from __future__ import annotations
 
-import contextlib
 import copy
 import hashlib
 import io
 import json
-import shutil
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
@@ -181,8 +179,9 @@ class Scorer:
 
 @dataclass(frozen=True)
 class NetworkStore:
-    """The networks a fold has finished, kept in `directory` under the fold's `key` until the fold's record is
-    saved: a fold killed while training resumes at the network it was training."""
+    """The networks a fold has trained, kept in `directory` under the fold's `key` (about 30 MB a fold): a fold
+    killed while training resumes at the network it was training, and a rerun that detects on another
+    number of test images (--max-images) trains nothing."""
 
     directory: Path
     key: dict
@@ -328,7 +327,10 @@ def _fold_job(job: tuple) -> tuple[str, int, dict | None, list[str]]:
 
 
 def _store(work: Path, split: str, fold: int, key: dict) -> NetworkStore:
-    return NetworkStore(Path(work) / "networks" / f"{split}-{fold}", {**key, "split": split, "fold": fold})
+    """The fold's networks do not depend on how many test images it detects on: a rerun with another
+    --max-images reuses them."""
+    trained_by = {k: v for k, v in key.items() if k != "max_images"}
+    return NetworkStore(Path(work) / "networks" / f"{split}-{fold}", {**trained_by, "split": split, "fold": fold})
 
 
 def _fold_paths(work: Path, split: str, fold: int) -> tuple[Path, Path]:
@@ -357,10 +359,6 @@ def _save_fold(work: Path, split: str, fold: int, key: dict, record: dict) -> No
     np.savez(buffer, **record["features"])
     atomic_write_bytes(features_path, buffer.getvalue())
     atomic_write_json(record_path, {"key": key, **{k: v for k, v in record.items() if k != "features"}})  # last
-    networks = _store(work, split, fold, key).directory
-    shutil.rmtree(networks, ignore_errors=True)  # what the fold's networks decided is in its record now
-    with contextlib.suppress(OSError):
-        networks.parent.rmdir()  # once no fold is left half done
 
 
 def _fold(index, cases, split, fold_of, fold, folds, iterations, seed, max_images, judge, log,
