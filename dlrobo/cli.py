@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import sys
 import traceback
 from dataclasses import dataclass
@@ -176,8 +177,16 @@ def command_line() -> str:
     return "dlrobo (called from Python)"
 
 
+def _terminated(signum: int, _frame: Any) -> None:
+    """SIGTERM (`kill`, a batch system's time limit) unwinds like Ctrl-C: worker pools are terminated, child
+    processes stopped and temporary files removed on the way out, instead of leaving orphans computing."""
+    stderr.print("terminated")
+    raise SystemExit(128 + signum)
+
+
 def main(argv: list[str] | None = None) -> None:
     """Console-script entry point."""
+    signal.signal(signal.SIGTERM, _terminated)
     # OpenCV prints its decoders' complaints (e.g. "IHDR chunk shall be first") on stderr; the CLI's own
     # error line already says which file is unreadable. A user's setting wins.
     os.environ.setdefault("OPENCV_LOG_LEVEL", "FATAL")

@@ -72,3 +72,52 @@ def test_a_dataset_rendered_on_ray_is_the_same_bytes(avoid_tiny, tmp_path):
         for a in sorted((avoid_tiny / name).iterdir()):
             assert a.read_bytes() == (tmp_path / name / a.name).read_bytes(), a.name
     assert (avoid_tiny / "manifest.json").read_bytes() == (tmp_path / "manifest.json").read_bytes()
+
+
+def test_sigterm_terminates_a_pools_workers_instead_of_leaving_them_computing():
+    """`kill` or a batch system's time limit sends SIGTERM to the command alone; its handler unwinds the
+    pool (which terminates the workers) where Python's default would leave them running their jobs."""
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    script = (
+        "import signal, time\n"
+        "from dlrobo import cli\n"
+        "from dlrobo.workers import map_jobs\n"
+        "signal.signal(signal.SIGTERM, cli._terminated)\n"
+        "list(map_jobs(time.sleep, [120, 120], 2))\n"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    children = Path(f"/proc/{proc.pid}/task/{proc.pid}/children")
+    deadline = time.monotonic() + 60
+    while len(children.read_text().split()) < 3 and time.monotonic() < deadline:  # two workers, one tracker
+        time.sleep(0.05)
+    workers = children.read_text().split()
+    time.sleep(1.0)  # the workers are asleep in their jobs
+    proc.send_signal(signal.SIGTERM)
+    proc.communicate(timeout=30)
+    assert proc.returncode == 143
+    time.sleep(0.5)
+    alive = [
+        pid
+        for pid in workers
+        if Path(f"/proc/{pid}").exists() and "zombie" not in Path(f"/proc/{pid}/status").read_text()
+    ]
+    assert alive == []
+
+
+def test_the_cli_installs_its_sigterm_handler():
+    import signal
+
+    from dlrobo import cli
+
+    previous = signal.getsignal(signal.SIGTERM)
+    try:
+        with pytest.raises(SystemExit):
+            cli.main(["--version"])
+        assert signal.getsignal(signal.SIGTERM) is cli._terminated
+    finally:
+        signal.signal(signal.SIGTERM, previous)
