@@ -317,13 +317,20 @@ def test_eval_on_too_few_images_for_any_fold_is_one_clear_error(tiny, tmp_path):
     assert not (tmp_path / "r").exists()
 
 
-def test_the_trial_judge_replays_the_labelling_trials(tiny, tmp_path):
+def test_the_trial_judge_replays_the_labelling_trials(tiny, tmp_path, monkeypatch):
     judge = gd.TrialJudge.for_data(tiny)
     index = cornell.scan(tiny)
     for image in index.images:
         for path, label in ((image.cpos, True), (image.cneg, False)):
             for rect in cornell.read_rectangles(path).rectangles:
                 assert judge.executes(image.number, rect) == label
+
+    def no_trial(*args):
+        raise AssertionError("a rectangle of this image was executed before")
+
+    monkeypatch.setattr(judge._image[1][0], "trial", no_trial)  # the last image's world
+    last = index.images[-1]
+    assert all(judge.executes(last.number, rect) for rect in cornell.read_rectangles(last.cpos).rectangles)
     (tmp_path / "manifest.json").write_text("{not json")
     assert gd.TrialJudge.for_data(tmp_path) is None and gd.TrialJudge.for_data(tmp_path / "absent") is None
 

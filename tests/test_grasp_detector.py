@@ -111,6 +111,46 @@ def test_fast_path_scores_equal_the_per_rectangle_reference():
         assert np.allclose(values[k], one.values, atol=1e-4)
 
 
+def test_hand_features_equal_a_patch_by_patch_reference():
+    """The SVM baseline's 77 features (evaluate's docstring), computed plainly for each patch."""
+    from dlrobo_grasp.evaluate import hand_features
+    from dlrobo_grasp.features import MODALITY_OF_CHANNEL
+
+    rng = np.random.default_rng(2)
+    values = rng.normal(0, 1.5, (30, 7, 24, 24)).astype(np.float32)
+    values[:, 1] = rng.uniform(0, 1, (30, 24, 24))  # Y in 0..1
+    masks = rng.uniform(size=values.shape) > 0.3
+    masks[3, :, :10] = False  # 10 rows seen nowhere: the jaw band's share
+    masks[4] = False  # nothing seen
+    values[5, 0, 2, 2], masks[5, 0, 2, 2] = np.nan, True  # a NaN counts in the last depth bin
+
+    def reference(v, m):
+        out, depth_means = [], []
+        for cols in (slice(0, 8), slice(8, 16), slice(16, 24)):
+            means, stds = [], []
+            for c in range(7):
+                seen = v[c, :, cols][m[c, :, cols]].astype(np.float64)
+                means.append(seen.mean() if seen.size else 0.0)
+                stds.append(seen.std() if seen.size else 0.0)
+            out += means + stds
+            depth_means.append(means[0])
+            for c, edges in ((0, [-1.2, -0.4, 0.4, 1.2]), (1, [0.2, 0.4, 0.6, 0.8])):
+                seen = v[c, :, cols][m[c, :, cols]]
+                bins = [sum(x >= e for e in edges) if x == x else 4 for x in seen]
+                out += [bins.count(b) / max(len(seen), 1) for b in range(5)]
+        out.append(depth_means[1] - 0.5 * (depth_means[0] + depth_means[2]))
+        out.append(m[1].any(axis=1).mean())
+        out += [m[r == MODALITY_OF_CHANNEL].mean() for r in range(3)]
+        return np.array(out)
+
+    got = hand_features(values, masks)
+    assert got.shape == (30, 77)
+    want = np.stack([reference(v, m) for v, m in zip(values, masks, strict=True)])
+    finite = np.isfinite(want)
+    assert np.array_equal(finite, np.isfinite(got)) and np.allclose(got[finite], want[finite], atol=1e-5)
+    assert want[3, 73] == 14 / 24 and not want[4].any() and np.isnan(want[5, 0])  # the cases are exercised
+
+
 def test_plate_score_maps_keep_the_best_score_at_each_plate_centre():
     from dlrobo_grasp.detector import plate_score_maps
 

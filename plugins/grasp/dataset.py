@@ -116,6 +116,7 @@ class TrialJudge:
     def __init__(self, seed: int, viewpoints: str = "fixed") -> None:
         self.seed, self.viewpoints = seed, viewpoints
         self._image: tuple[int, tuple] | None = None
+        self._outcomes: dict[tuple, bool] = {}  # the current image's executed rectangles (trials are deterministic)
 
     @classmethod
     def for_data(cls, root: Path) -> TrialJudge | None:
@@ -130,12 +131,14 @@ class TrialJudge:
     def executes(self, index: int, rect: GraspRectangle) -> bool:
         """Whether the gripper, sent to `rect` in image `index`, lifts the object and holds it."""
         if self._image is None or self._image[0] != index:
-            self._image = (index, _scene(index, self.seed, self.viewpoints))
+            self._image, self._outcomes = (index, _scene(index, self.seed, self.viewpoints)), {}
         world, spec, placement, frame, _, _ = self._image[1]
         cx, cy = rect.center
-        grasp = _grasp_of(np.array([cx, cy, rect.angle, rect.opening, rect.jaw]), frame.depth, frame.intrinsics,
-                          frame.camera_pose)  # fmt: skip
-        return grasp is not None and world.trial(spec, placement, grasp)
+        row = (cx, cy, rect.angle, rect.opening, rect.jaw)
+        if row not in self._outcomes:  # rows of Table 2.3 often detect the same rectangle
+            grasp = _grasp_of(np.array(row), frame.depth, frame.intrinsics, frame.camera_pose)
+            self._outcomes[row] = grasp is not None and world.trial(spec, placement, grasp)
+        return self._outcomes[row]
 
 
 def _render_one(job: tuple[int, int, str, str]) -> dict:

@@ -100,12 +100,15 @@ class Windows:
     y0: np.ndarray  # (K,) its band rows y0 .. y0 + h
     h: np.ndarray
 
+    def planes(self, windows: slice) -> tuple[np.ndarray, ...]:
+        """The windows' planes: depth, its mask, colour (Y, U, V, mask), normals (3 + mask), depth squared."""
+        o, st, sc = self.origin[windows], self.stride[windows], self.scale[windows]
+        return _window_planes(self.yuv, self.depth, o, st, sc, self.d0)
+
     def gather(self, windows: slice) -> dict[str, torch.Tensor]:
         """Per term, the windows `windows` as (n, 24 rows, 24 cols * its planes)."""
-        o, st, sc = self.origin[windows], self.stride[windows], self.scale[windows]
-        d, valid, colour, normal, d2 = _window_planes(self.yuv, self.depth, o, st, sc, self.d0)
-        planes = {"depth": d, "depth_mask": valid, "colour": colour, "normals": normal, "depth_sq": d2}
-        return {name: torch.from_numpy(a.reshape(len(o), PATCH, -1)) for name, a in planes.items()}
+        planes = dict(zip(("depth", "depth_mask", "colour", "normals", "depth_sq"), self.planes(windows), strict=True))
+        return {name: torch.from_numpy(a.reshape(len(a), PATCH, -1)) for name, a in planes.items()}
 
     def subset(self, keep: np.ndarray) -> Windows:
         """The candidates `keep` (indices into the rows), in that order, with only the windows they use."""
@@ -340,30 +343,44 @@ def patches(frame: Frame, rows: np.ndarray, cached: Windows | None = None) -> tu
     masks = np.zeros((len(rows), 7, PATCH, PATCH), bool)
     win = cached if cached is not None else windows(frame, rows)
     for span, members in win.chunks():
-        per_term = {name: t.reshape(t.shape[0], PATCH, PATCH, -1) for name, t in win.gather(span).items()}
-        picked = torch.cat([per_term["depth"], per_term["depth_mask"], per_term["colour"],
-                            per_term["normals"]], dim=3)  # fmt: skip
-        picked = picked.permute(0, 3, 1, 2).numpy()  # (n, planes 0-9, r, c)
-        w = picked[win.window_of[members] - span.start]
-        y0, h = win.y0[members], win.h[members]
-        in_band = (np.arange(PATCH)[None, :] >= y0[:, None]) & (np.arange(PATCH)[None, :] < (y0 + h)[:, None])
-        band_mask = np.broadcast_to(in_band[:, :, None], (len(members), PATCH, PATCH))
-        valid = (w[:, 1] > 0) & band_mask
-        inside = (w[:, 5] > 0) & band_mask
-        normal_mask = (w[:, 9] > 0) & band_mask
-        n = valid.sum((1, 2))
-        d = w[:, 0].astype(np.float64)
-        mu = np.where(n > 0, (d * valid).sum((1, 2)) / np.maximum(n, 1), 0.0)
-        var = np.where(n > 0, ((d - mu[:, None, None]) ** 2 * valid).sum((1, 2)) / np.maximum(n, 1), 0.0)
-        sigma = np.maximum(np.sqrt(var), MIN_DEPTH_STD_MM)
-        v = np.zeros((len(members), 7, PATCH, PATCH), np.float32)
-        v[:, 0] = np.where(valid, (d - mu[:, None, None]) / sigma[:, None, None], 0.0)
-        v[:, 1:4] = np.where(inside[:, None], w[:, 2:5], 0.0)
-        v[:, 4:7] = np.where(normal_mask[:, None], w[:, 6:9], 0.0)
-        values[members] = v
-        masks[members] = np.concatenate([valid[:, None], np.repeat(inside[:, None], 3, 1),
-                                         np.repeat(normal_mask[:, None], 3, 1)], 1)  # fmt: skip
+        d, valid, colour, normal, _ = win.planes(span)
+        _patch_values(d, valid, colour, normal, win.window_of[members] - span.start, win.y0[members],
+                      win.h[members], members, values, masks)  # fmt: skip
     return values, masks
+
+
+@numba.njit(parallel=True, cache=True)
+def _patch_values(d, valid, colour, normal, window, y0, h, members, values, masks):
+    """Each candidate's patch from its window's planes, within its jaw band: whitened depth (mean and
+    deviation over the band's valid depth, deviation at least MIN_DEPTH_STD_MM), colour and normals."""
+    for j in numba.prange(len(members)):
+        w, k, lo, hi = window[j], members[j], y0[j], y0[j] + h[j]
+        n, total = 0, 0.0
+        for r in range(lo, hi):
+            for c in range(PATCH):
+                if valid[w, r, c] > 0:
+                    n += 1
+                    total += np.float64(d[w, r, c])
+        mu = total / max(n, 1)
+        spread = 0.0
+        for r in range(lo, hi):
+            for c in range(PATCH):
+                if valid[w, r, c] > 0:
+                    spread += (np.float64(d[w, r, c]) - mu) ** 2
+        sigma = max(np.sqrt(spread / max(n, 1)), MIN_DEPTH_STD_MM)
+        for r in range(lo, hi):
+            for c in range(PATCH):
+                if valid[w, r, c] > 0:
+                    values[k, 0, r, c] = (np.float64(d[w, r, c]) - mu) / sigma
+                    masks[k, 0, r, c] = True
+                if colour[w, r, c, 3] > 0:
+                    for p in range(3):
+                        values[k, 1 + p, r, c] = colour[w, r, c, p]
+                        masks[k, 1 + p, r, c] = True
+                if normal[w, r, c, 3] > 0:
+                    for p in range(3):
+                        values[k, 4 + p, r, c] = normal[w, r, c, p]
+                        masks[k, 4 + p, r, c] = True
 
 
 def score_fast(
