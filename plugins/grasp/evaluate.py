@@ -299,7 +299,8 @@ def run(data: Path, iterations: int = 100, folds: int = 5, seed: int = 0, log: C
     index = cornell.scan(data)
     cases = load_cases(index)
     judge = TrialJudge.for_data(data)
-    log(f"{len(cases.labels)} rectangles from {len(index.images)} images ({skipped_note(index, cases)})"
+    rectangles = len(cases.labels)
+    log(f"{rectangles} rectangles from {len(index.images)} images ({skipped_note(index, cases)})"
         + ("; detections are also executed in simulation" if judge else ""))  # fmt: skip
     splits = _splits(index, folds, seed)
     recognition: dict[str, list[float]] = {}
@@ -313,6 +314,7 @@ def run(data: Path, iterations: int = 100, folds: int = 5, seed: int = 0, log: C
     done = {(split, fold): _load_fold(work, split, fold, key) for split in splits for fold in range(folds)}
     computed: dict[tuple[str, int], dict | None] = {}
     if pool.processes > 1 or pool.ray:
+        cases = None  # every fold left to do runs in a worker, which reads its own: free the parent's GBs
         threads = 1 if pool.ray else max(1, torch.get_num_threads() // pool.processes)
         jobs = [(str(data), split, fold, folds, iterations, seed, max_images, threads,
                  None if work is None else _store(work, split, fold, key))
@@ -357,10 +359,10 @@ def run(data: Path, iterations: int = 100, folds: int = 5, seed: int = 0, log: C
                 )
     if features is None:
         raise BadInputError(f"{data}: no fold of the {folds}-fold cross-validation has enough data "
-                            f"({len(index.images)} images, {len(cases.labels)} rectangles); every split needs "
+                            f"({len(index.images)} images, {rectangles} rectangles); every split needs "
                             "training, validation and test images with positive and negative rectangles")  # fmt: skip
     return {"recognition": recognition, "detection": detection, "examples": examples, "images": len(index.images),
-            "rectangles": int(len(cases.labels)), "features": features}  # fmt: skip
+            "rectangles": rectangles, "features": features}  # fmt: skip
 
 
 def _fold_job(job: tuple) -> tuple[str, int, dict | None, list[str]]:
