@@ -113,7 +113,7 @@ def _hand_features(values, masks):
     for i in numba.prange(k):
         depth_mean = np.zeros(3)
         for t in range(3):
-            base = t * 24
+            base = t * (2 * channels + 10)  # per third: means, deviations, two 5-bin histograms
             for c in range(channels):
                 total, n = 0.0, 0
                 for r in range(size):
@@ -128,7 +128,7 @@ def _hand_features(values, masks):
                         if masks[i, c, r, q]:
                             spread += (values[i, c, r, q] - mean) ** 2
                 out[i, base + c] = mean
-                out[i, base + channels + c] = np.sqrt(max(spread / max(n, 1), 0.0))
+                out[i, base + channels + c] = np.sqrt(spread / max(n, 1))
                 if c == 0:
                     depth_mean[t] = mean
             for h in range(2):  # histograms of channel 0 (whitened depth) and 1 (Y)
