@@ -322,7 +322,7 @@ def run(data: Path, iterations: int = 100, folds: int = 5, seed: int = 0, log: C
 
 def _return_freed_memory() -> None:
     """glibc keeps the freed heap of many small arrays (the features of every rectangle: GBs) for reuse;
-    hand it back to the system instead. Nothing to do elsewhere."""
+    hand it back to the system instead (without glibc this does nothing)."""
     with contextlib.suppress(OSError, AttributeError):  # not glibc
         ctypes.CDLL("libc.so.6").malloc_trim(0)
 
