@@ -1,5 +1,9 @@
 """The two-stage detector end to end on a synthetic frame: learn a grasp rule, then find a grasp."""
 
+import os
+import subprocess
+import sys
+
 import numpy as np
 import torch
 
@@ -149,6 +153,23 @@ def test_hand_features_equal_a_patch_by_patch_reference():
     finite = np.isfinite(want)
     assert np.array_equal(finite, np.isfinite(got)) and np.allclose(got[finite], want[finite], atol=1e-5)
     assert want[3, 73] == 14 / 24 and not want[4].any() and np.isnan(want[5, 0])  # the cases are exercised
+
+
+def test_the_numba_kernels_leave_torchs_thread_count_alone():
+    """numba's OpenMP layer reset the thread count torch shares (1 became 2 after a kernel); in a fresh
+    process, since the layer is chosen once per process."""
+    code = (
+        "import numba, numpy as np, torch\n"
+        "from dlrobo_grasp.evaluate import hand_features\n"
+        "torch.set_num_threads(1)\n"
+        "print(torch.get_num_threads())\n"  # as the eval does: with the omp layer this read made it 2 after
+        "hand_features(np.zeros((64, 7, 24, 24), np.float32), np.ones((64, 7, 24, 24), bool))\n"
+        "print(torch.get_num_threads(), numba.threading_layer())\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_THREADING_LAYER"}
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == ["1", "1", "workqueue"]
 
 
 def test_plate_score_maps_keep_the_best_score_at_each_plate_centre():

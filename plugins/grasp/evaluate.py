@@ -29,6 +29,7 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
+import numba
 import numpy as np
 import torch
 
@@ -97,26 +98,73 @@ MODALITY_CHANNELS = {
 # -- the hand-designed baseline -------------------------------------------------------------------------
 def hand_features(values: np.ndarray, masks: np.ndarray) -> np.ndarray:
     """(K, 77) features of (K, 7, 24, 24) patches (module docstring)."""
-    out = []
-    thirds = [slice(0, 8), slice(8, 16), slice(16, 24)]
-    depth_means = []
-    for cols in thirds:
-        v, m = values[..., cols], masks[..., cols]
-        n = np.maximum(m.sum((2, 3)), 1)
-        mean = (v * m).sum((2, 3)) / n
-        std = np.sqrt(np.maximum(((v - mean[..., None, None]) ** 2 * m).sum((2, 3)) / n, 0))
-        out += [mean, std]
-        depth_means.append(mean[:, 0])
-        for channel, edges in ((0, np.linspace(-2, 2, 6)), (1, np.linspace(0, 1, 6))):
-            x, mm = v[:, channel].reshape(len(v), -1), m[:, channel].reshape(len(v), -1)
-            idx = np.clip(np.digitize(x, edges[1:-1]), 0, 4)
-            hist = np.stack([((idx == b) & mm).sum(1) for b in range(5)], 1) / np.maximum(mm.sum(1, keepdims=True), 1)
-            out.append(hist)
-    out.append((depth_means[1] - 0.5 * (depth_means[0] + depth_means[2]))[:, None])
-    out.append(masks[:, 1].any(axis=2).mean(1, keepdims=True))  # the jaw band's share of the rows
-    for r in range(3):
-        out.append(masks[:, r == MODALITY_OF_CHANNEL].mean((1, 2, 3))[:, None])
-    return np.concatenate(out, axis=1).astype(np.float64)
+    return _hand_features(np.ascontiguousarray(values, np.float32), np.ascontiguousarray(masks, np.bool_))
+
+
+HIST_EDGES = np.array([[-1.2, -0.4, 0.4, 1.2], [0.2, 0.4, 0.6, 0.8]])  # inner edges: whitened depth, Y
+
+
+@numba.njit(parallel=True, cache=True)
+def _hand_features(values, masks):
+    """hand_features patch by patch, patches in parallel: for each third of the columns the masked mean and
+    deviation of every channel and the two 5-bin histograms, then the depth difference, the jaw band's
+    share of the rows and each modality's visible fraction."""
+    k, channels, size = values.shape[0], values.shape[1], values.shape[2]
+    third = size // 3
+    out = np.zeros((k, 77))
+    for i in numba.prange(k):
+        depth_mean = np.zeros(3)
+        for t in range(3):
+            base = t * (2 * channels + 10)  # per third: means, deviations, two 5-bin histograms
+            for c in range(channels):
+                total, n = 0.0, 0
+                for r in range(size):
+                    for q in range(t * third, (t + 1) * third):
+                        if masks[i, c, r, q]:
+                            total += values[i, c, r, q]
+                            n += 1
+                mean = total / max(n, 1)
+                spread = 0.0
+                for r in range(size):
+                    for q in range(t * third, (t + 1) * third):
+                        if masks[i, c, r, q]:
+                            spread += (values[i, c, r, q] - mean) ** 2
+                out[i, base + c] = mean
+                out[i, base + channels + c] = np.sqrt(spread / max(n, 1))
+                if c == 0:
+                    depth_mean[t] = mean
+            for h in range(2):  # histograms of channel 0 (whitened depth) and 1 (Y)
+                counts, n = np.zeros(5), 0
+                for r in range(size):
+                    for q in range(t * third, (t + 1) * third):
+                        if masks[i, h, r, q]:
+                            x = values[i, h, r, q]
+                            b = 4 if x != x else 0  # np.digitize puts NaN past the last edge
+                            for e in range(4):
+                                if x >= HIST_EDGES[h, e]:
+                                    b = e + 1
+                            counts[b] += 1
+                            n += 1
+                for b in range(5):
+                    out[i, base + 2 * channels + 5 * h + b] = counts[b] / max(n, 1)
+        out[i, 72] = depth_mean[1] - 0.5 * (depth_mean[0] + depth_mean[2])
+        rows_seen = 0
+        for r in range(size):
+            for q in range(size):
+                if masks[i, 1, r, q]:
+                    rows_seen += 1
+                    break
+        out[i, 73] = rows_seen / size
+        for m in range(3):
+            seen, cells = 0, 0
+            for c in range(channels):
+                if MODALITY_OF_CHANNEL[c] == m:
+                    for r in range(size):
+                        for q in range(size):
+                            seen += masks[i, c, r, q]
+                    cells += size * size
+            out[i, 74 + m] = seen / cells
+    return out
 
 
 @dataclass
@@ -331,6 +379,7 @@ def _fold_job(job: tuple) -> tuple[str, int, dict | None, list[str]]:
     """One fold in a worker process: (split, fold, its record, its log lines)."""
     data, split, fold, folds, iterations, seed, max_images, threads, store = job
     torch.set_num_threads(threads)
+    numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
     index = cornell.scan(Path(data))
     lines: list[str] = []
     record = _fold(index, load_cases(index), split, _splits(index, folds, seed)[split], fold, folds, iterations, seed,

@@ -22,6 +22,7 @@ per-frame depth offset that keeps float32 sums exact.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterator
 from dataclasses import dataclass, replace
 
@@ -39,6 +40,13 @@ from dlrobo_grasp.features import (
     remap,
 )
 from dlrobo_grasp.network import GraspNetwork
+
+# numba's default "omp" threading layer sets the OpenMP thread count that torch shares at every parallel
+# launch: after a kernel, torch.set_num_threads(1) had become 2 (an eval worker then ran two threads on
+# its one core, and summed floats in another order than the serial eval). Its own thread pool leaves
+# torch alone; a layer the user chose wins.
+if "NUMBA_THREADING_LAYER" not in os.environ:
+    numba.config.THREADING_LAYER = "workqueue"
 
 HALF = PATCH // 2
 AREA = PATCH * PATCH
