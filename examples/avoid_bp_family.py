@@ -1,7 +1,7 @@
 """Does some belief-propagation setting lift the local classifier's precision-recall curve, or do they all
 only move the operating point along it?
 
-    python examples/avoid_bp_family.py [DATA] [--models M] [--json J]
+    python examples/avoid_bp_family.py [DATA] [--models M] [--json J] [--flip P]
 
 For each class's spatially varying, cardinality-110 model (as in the headline rows of Table 4.1), the
 float BP of eq. 4.12 in rate units is run to its fixed point from mu = 0 (as `dlrobo_avoid.bp.float_bp`):
@@ -17,6 +17,11 @@ read-out thresholds and compared with the local classifier's at its own operatin
 0.03 lower (the issue's trade). Both pick the threshold on the split itself, so they describe the curves.
 `chosen` applies the threshold that gives the highest validation recall at that precision cost to the
 test images: an operating point. Not part of the benchmark; the chip's BP is the one `avoid eval` reports.
+
+`--flip P` is a check of the method rather than of the data: it mirrors the local logit (z -> -z) of a
+random fraction P of every image's regions (seeded per image), so that the local classification has the
+scattered holes and specks of the thesis's Fig. 4.2, and reports the same figures against that degraded
+local classifier. An MRF should lift the curve there.
 """
 
 import argparse
@@ -82,13 +87,20 @@ def _gain(recall: float, base: float) -> float | None:
     return None if not np.isfinite(recall) else float(recall - base)
 
 
-def study(data: Path, models: Path, log=print) -> dict:
+def flip(logits: np.ndarray, fraction: float, seed: int) -> np.ndarray:
+    """Mirror the logits of a random `fraction` of the regions: isolated errors, as holes and specks."""
+    picked = np.random.default_rng([seed, 4]).uniform(size=logits.shape) < fraction
+    return np.where(picked, -logits, logits)
+
+
+def study(data: Path, models: Path, log=print, flipped: float = 0.0) -> dict:
     frames = load_frames(data)
     bundle = Bundle.load(models)
     scaled = bundle.scaler(frames.features)
     _, val = validation_split(frames)
     splits = {"validation": val, "test": {c: frames.where(c, "test") for c in CLASSES}}
-    logits = {c: {i: bundle.model(c, 3, 110).logits(scaled[i]) for s in splits.values() for i in s[c]} for c in CLASSES}
+    logits = {c: {i: flip(bundle.model(c, 3, 110).logits(scaled[i]), flipped, i) for s in splits.values() for i in s[c]}
+              for c in CLASSES}  # fmt: skip
 
     def curve(split: str, score) -> dict:
         images = splits[split]
@@ -124,7 +136,7 @@ def study(data: Path, models: Path, log=print) -> dict:
         rows.append(row)
         log(name)
     return {"local": {s: {"precision": p, "recall": r} for s, (p, r) in point.items()}, "rows": rows,
-            "data": str(data), "models": str(models)}  # fmt: skip
+            "data": str(data), "models": str(models), "flip": flipped}  # fmt: skip
 
 
 def markdown(result: dict) -> str:
@@ -153,9 +165,12 @@ def main(argv=None) -> int:
     parser.add_argument("data", nargs="?", default="out/avoid-data", type=Path)
     parser.add_argument("--models", type=Path, default=SHIPPED)
     parser.add_argument("--json", type=Path)
+    parser.add_argument("--flip", type=float, default=0.0, help="fraction of regions whose local logit is mirrored")
     args = parser.parse_args(argv)
+    if not 0.0 <= args.flip < 0.5:
+        parser.error("--flip must be in [0, 0.5)")
     try:
-        result = study(args.data, args.models, log=lambda m: print(m, file=sys.stderr))
+        result = study(args.data, args.models, log=lambda m: print(m, file=sys.stderr), flipped=args.flip)
     except DlroboError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -172,9 +172,19 @@ def test_bp_family_example_compares_bp_settings_with_the_local_curve(avoid_tiny,
 
     sys.path.insert(0, str(script.parent))
     try:
-        from avoid_bp_family import bp
+        from avoid_bp_family import bp, flip
     finally:
         sys.path.pop(0)
+    z = np.linspace(-3.0, 3.0, 4000).reshape(40, 100)
+    flipped = flip(z, 0.1, seed=7)
+    mirrored = flipped != z
+    assert np.array_equal(flipped[mirrored], -z[mirrored]) and 0.08 < mirrored.mean() < 0.12
+    assert np.array_equal(flip(z, 0.1, seed=7), flipped) and not np.array_equal(flip(z, 0.1, seed=8), flipped)
+    assert np.array_equal(flip(z, 0.0, seed=7), z)
+    refused = subprocess.run(
+        [sys.executable, str(script), str(avoid_tiny), "--flip", "0.5"], capture_output=True, text=True
+    )
+    assert refused.returncode == 2 and "--flip" in refused.stderr
     logits = np.array([[-10.0, 10.0, -10.0]])  # psi rates 0, 1, 0 at eps = 0.1 (sigma(10) rounds to 1)
     lone = bp(logits, (0.1, 0.95, 0.0, 0.0, 0.0, 0.0))
     np.testing.assert_allclose(lone, [[0.0, 0.95, 0.0]], atol=1e-4)  # no neighbours: w_ii psi
