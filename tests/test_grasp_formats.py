@@ -195,3 +195,30 @@ def test_orderings_are_measured_as_paired_differences_with_an_interval():
     tie = rows[ORDERINGS[0]]["image_rect"]  # identical per-image outcomes: no difference, no spread
     assert tie["difference"] == 0.0 and tie["ci95"] == [0.0, 0.0]
     assert "object_rect" not in rows[(better, worse)]
+
+
+def test_the_missing_depth_probe_removes_depth_in_seeded_blobs_from_the_cases(tmp_path):
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "examples"
+    sys.path.insert(0, str(script))
+    try:
+        from grasp_missing_depth import holes, load_holed, visible_depth
+    finally:
+        sys.path.pop(0)
+    mask = holes((480, 640), 0.3, 6.0, seed=3)
+    assert abs(mask.mean() - 0.3) < 0.01 and np.array_equal(mask, holes((480, 640), 0.3, 6.0, seed=3))
+    assert not np.array_equal(mask, holes((480, 640), 0.3, 6.0, seed=4)) and not holes((480, 640), 0.0, 6.0, 3).any()
+    import cv2
+
+    assert cv2.connectedComponents(mask.astype(np.uint8))[0] < 0.01 * mask.sum()  # blobs, not scattered pixels
+    points = np.full((cornell.HEIGHT, cornell.WIDTH, 3), np.nan, np.float32)
+    yy, xx = np.mgrid[0 : cornell.HEIGHT, 0 : cornell.WIDTH]
+    points[..., 0], points[..., 1], points[..., 2] = (xx - 320) * 1e-3, (yy - 240) * 1e-3, 0.7
+    rects = [GraspRectangle.from_center(x, 240, 0.4, 60, 20) for x in (200, 320, 440)]
+    write_fixture(tmp_path, 100, points, rects[:2], rects[2:], object_id=1)
+    index = cornell.scan(tmp_path)
+    whole, holed = load_holed(index, [0], 0.0, 6.0), load_holed(index, [0], 0.4, 6.0)
+    assert visible_depth(whole) == 1.0 and 0.2 < visible_depth(holed) < 0.9
+    assert np.array_equal(whole.masks[:, 1:4], holed.masks[:, 1:4])  # colour untouched
