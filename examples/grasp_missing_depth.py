@@ -34,6 +34,7 @@ from dlrobo.errors import DlroboError
 from dlrobo.files import atomic_write_json
 from dlrobo_grasp import cornell, training
 from dlrobo_grasp.evaluate import HandSVM, Variant, _score_image, fit_network
+from dlrobo_grasp.report import ORDERINGS, paired_difference
 from dlrobo_grasp.search import candidates, object_mask
 from dlrobo_grasp.training import FOCAL_PX, LARGE, SMALL
 
@@ -43,6 +44,12 @@ VARIANTS = {
     "SAE, separate layer-1 feat.": Variant("separate"),
     "SAE, no mask-based scaling": Variant(mask_scaling=False),
 }
+# the thesis's order of the variants, better first (Tables 2.1 and 2.3)
+RECOGNITION_ORDER = (
+    ("SAE, separate layer-1 feat.", "SAE, no mask-based scaling"),
+    ("SAE, L1 reg.", "SAE, separate layer-1 feat."),
+    ("SAE, struct. reg.", "SAE, L1 reg."),
+)
 
 
 def holes(shape: tuple[int, int], fraction: float, blob_px: float, seed: int) -> np.ndarray:
@@ -74,7 +81,8 @@ def load_holed(index: cornell.CornellIndex, images: list[int], fraction: float, 
 
 
 def detect(index, images: list[int], fraction: float, blob_px: float, svm, large, small, seed: int) -> dict:
-    """Each Table 2.3 row's rectangle metric over `images`, searched and scored on the holed frames."""
+    """Each Table 2.3 row's rectangle metric on each of `images` (1 or 0; chance: the share of its random
+    candidates), searched and scored on the holed frames."""
     import cv2  # noqa: PLC0415
 
     rng, hits = np.random.default_rng([seed, 6]), {}
@@ -92,7 +100,7 @@ def detect(index, images: list[int], fraction: float, blob_px: float, svm, large
             rows = None
         for name, (_, rect) in _score_image(rows, rgb, depth, truths, svm, large, small, rng)[0].items():
             hits.setdefault(name, []).append(rect)
-    return {name: float(np.mean(v)) for name, v in hits.items()}
+    return hits
 
 
 def visible_depth(cases: training.Cases) -> float:
@@ -114,15 +122,26 @@ def study(data: Path, images: int, fractions: list[float], iterations: int, blob
         row = {"missing": fraction, "visible_depth": visible_depth(test), "test_rectangles": int(len(test.labels)),
                "train_rectangles": int(len(train.labels)), "accuracy": {}}  # fmt: skip
         large = {name: fit_network(train, val, LARGE, v, iterations, seed) for name, v in VARIANTS.items()}
+        owners, per_image = np.unique(test.image_of_case), {}
         for name, scorer in large.items():
-            scores = scorer.score(test.values, test.masks, test.psi)
-            row["accuracy"][name] = float(((scores > 0) == test.labels).mean())
+            right = (scorer.score(test.values, test.masks, test.psi) > 0) == test.labels
+            row["accuracy"][name] = float(right.mean())
+            per_image[name] = np.array([right[test.image_of_case == k].mean() for k in owners])
             log(f"missing {fraction:.2f}: {name} {row['accuracy'][name]:.3f}")
+        rng = np.random.default_rng(seed)
+        row["recognition_differences"] = [  # per-image accuracies, paired over the test images
+            {"better": a, "worse": b, **paired_difference(per_image[a], per_image[b], rng)}
+            for a, b in RECOGNITION_ORDER
+        ]
         if detected:
             small = fit_network(train, val, SMALL, Variant(), iterations, seed)
             svm = HandSVM().fit(train, val)
-            row["detect_images"] = len(parts["test"][:detected])
-            row["rect"] = detect(index, parts["test"][:detected], fraction, blob_px, svm, large, small, seed)
+            hits = detect(index, parts["test"][:detected], fraction, blob_px, svm, large, small, seed)
+            row["detect_images"] = len(next(iter(hits.values())))
+            row["rect"] = {name: float(np.mean(v)) for name, v in hits.items()}
+            row["rect_differences"] = [
+                {"better": a, "worse": b, **paired_difference(hits[a], hits[b], rng)} for a, b in ORDERINGS
+            ]
             log(f"missing {fraction:.2f}: rect " + ", ".join(f"{n} {v:.3f}" for n, v in row["rect"].items()))
         row["seconds"] = round(time.perf_counter() - start, 1)
         rows.append(row)
@@ -149,6 +168,23 @@ def markdown(result: dict) -> str:
         lines += ["", "Rectangle metric on the first test images (Table 2.3's rows):", "",
                   f"| row | {heads} |", "|---" * (1 + len(detected)) + "|"]  # fmt: skip
         lines += [f"| {n} | " + " | ".join(f"{r['rect'][n]:.3f}" for r in detected) + " |" for n in rows]
+    heads = " | ".join(f"{r['missing']:.2f} removed" for r in result["rows"])
+    lines += [
+        "",
+        "The thesis's orderings, better minus worse, with a 95% paired bootstrap interval over the test images:",
+        "",
+        f"| measure | better | worse | {heads} |",
+        "|---" * (3 + len(result["rows"])) + "|",
+    ]
+    for key, measure in (("recognition_differences", "recognition"), ("rect_differences", "rect")):
+        if key not in result["rows"][-1]:
+            continue
+        for k, d in enumerate(result["rows"][-1][key]):
+            cells = []
+            for r in result["rows"]:
+                e = r[key][k]
+                cells.append(f"{e['difference']:+.3f} ({e['ci95'][0]:+.3f} .. {e['ci95'][1]:+.3f})")
+            lines.append(f"| {measure} | {d['better']} | {d['worse']} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 

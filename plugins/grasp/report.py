@@ -70,12 +70,17 @@ def comparisons(det: dict, resamples: int = BOOTSTRAP, seed: int = 0) -> list[di
             a, b = (np.asarray(det.get(n, {}).get(m, []), float) for n in (better, worse))
             if a.size == 0 or a.size != b.size:
                 continue
-            diff = a - b
-            means = diff[rng.integers(0, diff.size, (resamples, diff.size))].mean(axis=1)
-            low, high = np.percentile(means, [2.5, 97.5])
-            row[m] = {"difference": float(diff.mean()), "ci95": [float(low), float(high)], "images": int(diff.size)}
+            row[m] = paired_difference(a, b, rng, resamples)
         out.append(row)
     return out
+
+
+def paired_difference(a: np.ndarray, b: np.ndarray, rng: np.random.Generator, resamples: int = BOOTSTRAP) -> dict:
+    """Mean of a - b over paired per-image values, with a 95% bootstrap interval over the images."""
+    diff = np.asarray(a, float) - np.asarray(b, float)
+    means = diff[rng.integers(0, diff.size, (resamples, diff.size))].mean(axis=1)
+    low, high = np.percentile(means, [2.5, 97.5])
+    return {"difference": float(diff.mean()), "ci95": [float(low), float(high)], "images": int(diff.size)}
 
 
 def _md_accuracy(title: str, rows: list[dict], meta: dict) -> str:
