@@ -29,10 +29,9 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from _probe import finish
 from scipy.special import expit
 
-from dlrobo.errors import DlroboError
-from dlrobo.files import atomic_write_json
 from dlrobo_avoid.bp import psi_rates
 from dlrobo_avoid.dataset import CLASSES
 from dlrobo_avoid.experiment import Bundle, load_frames, recall_at_precision, region_pr, validation_split
@@ -169,15 +168,8 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if not 0.0 <= args.flip < 0.5:
         parser.error("--flip must be in [0, 0.5)")
-    try:
-        result = study(args.data, args.models, log=lambda m: print(m, file=sys.stderr), flipped=args.flip)
-    except DlroboError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    print(markdown(result))
-    if args.json:
-        atomic_write_json(args.json, result)
-    return 0
+    log = lambda m: print(m, file=sys.stderr)  # noqa: E731
+    return finish(lambda: study(args.data, args.models, log=log, flipped=args.flip), markdown, args.json)
 
 
 if __name__ == "__main__":

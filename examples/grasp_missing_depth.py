@@ -29,9 +29,8 @@ from pathlib import Path
 from unittest import mock
 
 import numpy as np
+from _probe import finish
 
-from dlrobo.errors import DlroboError
-from dlrobo.files import atomic_write_json
 from dlrobo_grasp import cornell, training
 from dlrobo_grasp.evaluate import HandSVM, Variant, _score_image, fit_network
 from dlrobo_grasp.report import ORDERINGS, paired_difference
@@ -201,16 +200,9 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if any(not 0.0 <= f < 1.0 for f in args.missing) or args.images < 10 or args.iterations < 1 or args.blob <= 0:
         parser.error("--missing must be in [0, 1), --images at least 10, --iterations and --blob positive")
-    try:
-        result = study(args.data, args.images, args.missing, args.iterations, args.blob, args.seed, args.detect,
-                       log=lambda m: print(m, file=sys.stderr))  # fmt: skip
-    except DlroboError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    print(markdown(result))
-    if args.json:
-        atomic_write_json(args.json, result)
-    return 0
+    log = lambda m: print(m, file=sys.stderr)  # noqa: E731
+    return finish(lambda: study(args.data, args.images, args.missing, args.iterations, args.blob, args.seed,
+                                args.detect, log=log), markdown, args.json)  # fmt: skip
 
 
 if __name__ == "__main__":
