@@ -2,14 +2,15 @@
 real Kinect frames?
 
     python examples/grasp_missing_depth.py [DATA] [--images N] [--missing F [F ...]] [--iterations I]
-                                           [--detect K] [--json J]
+                                           [--detect K] [--shadow] [--json J]
 
 On this project's renders the four regulariser variants of Table 2.3 recognise grasps equally well (0.81-0.82,
 `dlrobo grasp eval`), whereas in the thesis, on Cornell, dropping mask-based scaling or learning separate
 first-layer features per modality costs far more. One difference between the two data sets is how much
 depth is missing: the renders lose depth on glossy and dark surfaces and at edges only. This probe removes
 a further fraction F of every depth image in Kinect-like blobs (white noise blurred with a Gaussian of
-`--blob` px, the pixels above its (1 - F) quantile set to NaN, seeded per image), computes the rectangles'
+`--blob` px, the pixels above its (1 - F) quantile set to NaN, seeded per image) and, with `--shadow`, the
+depth in the projector's shadow (`projector_shadow`: the renders' Kinect model lacks it), computes the rectangles'
 features from the holed frames, and trains the four large (200-unit) variants on the same images as the
 eval does (`fit_network`: pre-training, fine-tuning, the validation choice of decay and iterations).
 Images are split 70/10/20 into training, validation and test by a seeded permutation; the training
@@ -62,24 +63,48 @@ def holes(shape: tuple[int, int], fraction: float, blob_px: float, seed: int) ->
     return field > np.quantile(field, 1.0 - fraction)
 
 
-def read_holed(image: cornell.CornellImage, fraction: float, blob_px: float, read=training.read_image):
-    """The image's colour and its depth with a further `fraction` removed in blobs (None if unreadable)."""
+def projector_shadow(depth_m: np.ndarray, focal_px: float = FOCAL_PX, baseline_m: float = 0.075) -> np.ndarray:
+    """Pixels a structured-light camera sees but its projector does not light (True = no depth).
+
+    The projector sits `baseline_m` to the camera's right (a Kinect's 7.5 cm), so a point at depth z lands
+    in the projector's image at column q = u - f b / z. Along a row, a surface the projector lights has q
+    increasing with u; where a nearer surface to the right maps to a smaller q, it hides the projector's
+    ray, and the pixel lies in the object's shadow: the band of missing depth a Kinect leaves beside every
+    object, on the side away from the projector (about f b (1/z_top - 1/z_table) px wide: 10 px for a
+    10 cm tall object at 0.6 m). Pixels already without depth neither cast nor receive a shadow."""
+    valid = np.isfinite(depth_m) & (depth_m > 0)
+    q = np.arange(depth_m.shape[1])[None, :] - focal_px * baseline_m / np.where(valid, depth_m, np.inf)
+    q = np.where(valid, q, np.inf)
+    nearest_right = np.minimum.accumulate(q[:, ::-1], axis=1)[:, ::-1]  # min of q over columns >= u
+    nearest_right = np.concatenate([nearest_right[:, 1:], np.full((len(q), 1), np.inf)], axis=1)  # > u only
+    return valid & (nearest_right < q - 0.5)
+
+
+def read_holed(image: cornell.CornellImage, fraction: float, blob_px: float, read=training.read_image,
+               shadow: bool = False):  # fmt: skip
+    """The image's colour and its depth with a further `fraction` removed in blobs, and with `shadow` the
+    projector's shadow too (None if unreadable)."""
     got = read(image)
     if got is None:
         return None
     rgb, depth = got
     depth = depth.copy()
-    depth[holes(depth.shape, fraction, blob_px, image.number)] = np.nan
+    removed = holes(depth.shape, fraction, blob_px, image.number)
+    if shadow:
+        removed |= projector_shadow(depth)
+    depth[removed] = np.nan
     return rgb, depth
 
 
-def load_holed(index: cornell.CornellIndex, images: list[int], fraction: float, blob_px: float) -> training.Cases:
+def load_holed(index: cornell.CornellIndex, images: list[int], fraction: float, blob_px: float,
+               shadow: bool = False) -> training.Cases:  # fmt: skip
     read = training.read_image
-    with mock.patch.object(training, "read_image", lambda image: read_holed(image, fraction, blob_px, read)):
+    with mock.patch.object(training, "read_image", lambda im: read_holed(im, fraction, blob_px, read, shadow)):
         return training.load_cases(index, images)
 
 
-def detect(index, images: list[int], fraction: float, blob_px: float, svm, large, small, seed: int) -> dict:
+def detect(index, images: list[int], fraction: float, blob_px: float, svm, large, small, seed: int,
+           shadow: bool = False) -> dict:  # fmt: skip
     """Each Table 2.3 row's rectangle metric on each of `images` (1 or 0; chance: the share of its random
     candidates), searched and scored on the holed frames."""
     import cv2  # noqa: PLC0415
@@ -87,7 +112,8 @@ def detect(index, images: list[int], fraction: float, blob_px: float, svm, large
     rng, hits = np.random.default_rng([seed, 6]), {}
     for k in images:
         image = index.images[k]
-        read, truths = read_holed(image, fraction, blob_px), cornell.read_rectangles(image.cpos).rectangles
+        read = read_holed(image, fraction, blob_px, shadow=shadow)
+        truths = cornell.read_rectangles(image.cpos).rectangles
         if read is None or not truths:
             continue
         rgb, depth = read
@@ -108,7 +134,7 @@ def visible_depth(cases: training.Cases) -> float:
 
 
 def study(data: Path, images: int, fractions: list[float], iterations: int, blob_px: float, seed: int,
-          detected: int = 0, log=print) -> dict:  # fmt: skip
+          detected: int = 0, shadow: bool = False, log=print) -> dict:  # fmt: skip
     index = cornell.scan(data)
     order = np.random.default_rng(seed).permutation(len(index.images))[:images].tolist()
     n_train, n_val = int(0.7 * len(order)), int(0.1 * len(order))
@@ -116,7 +142,7 @@ def study(data: Path, images: int, fractions: list[float], iterations: int, blob
     rows = []
     for fraction in fractions:
         start = time.perf_counter()
-        cases = {k: load_holed(index, v, fraction, blob_px) for k, v in parts.items()}
+        cases = {k: load_holed(index, v, fraction, blob_px, shadow) for k, v in parts.items()}
         train, val, test = cases["train"].capped(seed=seed), cases["val"], cases["test"]
         row = {"missing": fraction, "visible_depth": visible_depth(test), "test_rectangles": int(len(test.labels)),
                "train_rectangles": int(len(train.labels)), "accuracy": {}}  # fmt: skip
@@ -135,7 +161,7 @@ def study(data: Path, images: int, fractions: list[float], iterations: int, blob
         if detected:
             small = fit_network(train, val, SMALL, Variant(), iterations, seed)
             svm = HandSVM().fit(train, val)
-            hits = detect(index, parts["test"][:detected], fraction, blob_px, svm, large, small, seed)
+            hits = detect(index, parts["test"][:detected], fraction, blob_px, svm, large, small, seed, shadow)
             row["detect_images"] = len(next(iter(hits.values())))
             row["rect"] = {name: float(np.mean(v)) for name, v in hits.items()}
             row["rect_differences"] = [
@@ -145,14 +171,14 @@ def study(data: Path, images: int, fractions: list[float], iterations: int, blob
         row["seconds"] = round(time.perf_counter() - start, 1)
         rows.append(row)
     return {"data": str(data), "images": len(order), "iterations": iterations, "blob_px": blob_px, "seed": seed,
-            "rows": rows}  # fmt: skip
+            "projector_shadow": shadow, "rows": rows}  # fmt: skip
 
 
 def markdown(result: dict) -> str:
     names = list(VARIANTS)
     lines = [
-        f"{result['images']} images, {result['iterations']} iterations, blobs of {result['blob_px']} px; "
-        "test recognition accuracy.",
+        f"{result['images']} images, {result['iterations']} iterations, blobs of {result['blob_px']} px"
+        f"{', with the projector shadow' if result.get('projector_shadow') else ''}; test recognition accuracy.",
         "",
         "| depth removed | band depth visible | test rectangles | " + " | ".join(names) + " |",
         "|---" * (3 + len(names)) + "|",
@@ -195,6 +221,7 @@ def main(argv=None) -> int:
     parser.add_argument("--iterations", type=int, default=100)
     parser.add_argument("--blob", type=float, default=6.0, help="blob size: the Gaussian's sigma in px")
     parser.add_argument("--detect", type=int, default=0, help="test images to run detection on (0: none)")
+    parser.add_argument("--shadow", action="store_true", help="also remove the depth in the projector's shadow")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", type=Path)
     args = parser.parse_args(argv)
@@ -202,7 +229,7 @@ def main(argv=None) -> int:
         parser.error("--missing must be in [0, 1), --images at least 10, --iterations and --blob positive")
     log = lambda m: print(m, file=sys.stderr)  # noqa: E731
     return finish(lambda: study(args.data, args.images, args.missing, args.iterations, args.blob, args.seed,
-                                args.detect, log=log), markdown, args.json)  # fmt: skip
+                                args.detect, args.shadow, log=log), markdown, args.json)  # fmt: skip
 
 
 if __name__ == "__main__":

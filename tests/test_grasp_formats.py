@@ -204,7 +204,7 @@ def test_the_missing_depth_probe_removes_depth_in_seeded_blobs_from_the_cases(tm
     script = Path(__file__).resolve().parents[1] / "examples"
     sys.path.insert(0, str(script))
     try:
-        from grasp_missing_depth import holes, load_holed, visible_depth
+        from grasp_missing_depth import holes, load_holed, projector_shadow, visible_depth
     finally:
         sys.path.pop(0)
     mask = holes((480, 640), 0.3, 6.0, seed=3)
@@ -222,3 +222,11 @@ def test_the_missing_depth_probe_removes_depth_in_seeded_blobs_from_the_cases(tm
     whole, holed = load_holed(index, [0], 0.0, 6.0), load_holed(index, [0], 0.4, 6.0)
     assert visible_depth(whole) == 1.0 and 0.2 < visible_depth(holed) < 0.9
     assert np.array_equal(whole.masks[:, 1:4], holed.masks[:, 1:4])  # colour untouched
+    depth = np.full((4, 200), 0.7)
+    depth[:, 100:140] = 0.6  # a 10 cm tall box on a table 0.7 m away
+    depth[2, 120:140] = np.nan  # no depth on part of one row: it casts no shadow there
+    shadow = projector_shadow(depth, focal_px=580.0, baseline_m=0.075)
+    width = 580.0 * 0.075 * (1 / 0.6 - 1 / 0.7)  # 10.4 px, left of the box (the projector is to the right)
+    assert np.array_equal(np.flatnonzero(shadow[0]), np.arange(100 - int(width - 0.5), 100))
+    assert not shadow[:, 100:].any() and np.array_equal(shadow[2], shadow[0])  # the box's left part still casts
+    assert not projector_shadow(np.full((3, 50), 0.7)).any()  # a flat table: lit everywhere
