@@ -8,6 +8,11 @@ from dlrobo.errors import DlroboError
 from dlrobo.files import atomic_write_json
 
 
+def log(message: str) -> None:
+    """A probe's progress line, on stderr (its table goes to stdout)."""
+    print(message, file=sys.stderr)
+
+
 def finish(study: Callable[[], dict], markdown: Callable[[dict], str], json_path: Path | None) -> int:
     """0 once the study's table is printed (and its JSON written atomically); 2 with a one-line error."""
     try:

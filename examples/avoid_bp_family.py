@@ -29,7 +29,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from _probe import finish
+from _probe import finish, log
 from scipy.special import expit
 
 from dlrobo_avoid.bp import psi_rates
@@ -168,7 +168,6 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if not 0.0 <= args.flip < 0.5:
         parser.error("--flip must be in [0, 0.5)")
-    log = lambda m: print(m, file=sys.stderr)  # noqa: E731
     return finish(lambda: study(args.data, args.models, log=log, flipped=args.flip), markdown, args.json)
 
 

@@ -30,7 +30,7 @@ from pathlib import Path
 from unittest import mock
 
 import numpy as np
-from _probe import finish
+from _probe import finish, log
 
 from dlrobo_grasp import cornell, training
 from dlrobo_grasp.evaluate import HandSVM, Variant, _score_image, fit_network
@@ -227,7 +227,6 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if any(not 0.0 <= f < 1.0 for f in args.missing) or args.images < 10 or args.iterations < 1 or args.blob <= 0:
         parser.error("--missing must be in [0, 1), --images at least 10, --iterations and --blob positive")
-    log = lambda m: print(m, file=sys.stderr)  # noqa: E731
     return finish(lambda: study(args.data, args.images, args.missing, args.iterations, args.blob, args.seed,
                                 args.detect, args.shadow, log=log), markdown, args.json)  # fmt: skip
 
