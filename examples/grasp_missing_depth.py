@@ -27,7 +27,6 @@ import argparse
 import sys
 import time
 from pathlib import Path
-from unittest import mock
 
 import numpy as np
 from _probe import finish, log
@@ -80,11 +79,10 @@ def projector_shadow(depth_m: np.ndarray, focal_px: float = FOCAL_PX, baseline_m
     return valid & (nearest_right < q - 0.5)
 
 
-def read_holed(image: cornell.CornellImage, fraction: float, blob_px: float, read=training.read_image,
-               shadow: bool = False):  # fmt: skip
+def read_holed(image: cornell.CornellImage, fraction: float, blob_px: float, shadow: bool = False):
     """The image's colour and its depth with a further `fraction` removed in blobs, and with `shadow` the
     projector's shadow too (None if unreadable)."""
-    got = read(image)
+    got = training.read_image(image)
     if got is None:
         return None
     rgb, depth = got
@@ -98,9 +96,7 @@ def read_holed(image: cornell.CornellImage, fraction: float, blob_px: float, rea
 
 def load_holed(index: cornell.CornellIndex, images: list[int], fraction: float, blob_px: float,
                shadow: bool = False) -> training.Cases:  # fmt: skip
-    read = training.read_image
-    with mock.patch.object(training, "read_image", lambda im: read_holed(im, fraction, blob_px, read, shadow)):
-        return training.load_cases(index, images)
+    return training.load_cases(index, images, read=lambda im: read_holed(im, fraction, blob_px, shadow))
 
 
 def detect(index, images: list[int], fraction: float, blob_px: float, svm, large, small, seed: int,
@@ -112,7 +108,7 @@ def detect(index, images: list[int], fraction: float, blob_px: float, svm, large
     rng, hits = np.random.default_rng([seed, 6]), {}
     for k in images:
         image = index.images[k]
-        read = read_holed(image, fraction, blob_px, shadow=shadow)
+        read = read_holed(image, fraction, blob_px, shadow)
         truths = cornell.read_rectangles(image.cpos).rectangles
         if read is None or not truths:
             continue

@@ -73,22 +73,23 @@ def read_image(image: cornell.CornellImage):
     return np.ascontiguousarray(bgr[..., ::-1]), depth
 
 
-def load_cases(index: cornell.CornellIndex, images: list[int] | None = None) -> Cases:
+def load_cases(index: cornell.CornellIndex, images: list[int] | None = None, read=read_image) -> Cases:
+    """The labelled rectangles' features of `images` (all by default); `read` gives an image's (rgb, depth)."""
     chosen = range(len(index.images)) if images is None else images
     vals, masks, psis, labels, owners = [], [], [], [], []
     skipped_nan = skipped_images = featureless = 0
     for k in chosen:
         image = index.images[k]
         try:
-            read = read_image(image)
+            frame_read = read(image)
             pos = cornell.read_rectangles(image.cpos)
             neg = cornell.read_rectangles(image.cneg) if image.cneg.is_file() else cornell.Rectangles([])
         except BadInputError:
-            read = None
-        if read is None:
+            frame_read = None
+        if frame_read is None:
             skipped_images += 1
             continue
-        rgb, depth = read
+        rgb, depth = frame_read
         frame = prepare_frame(rgb, depth, FOCAL_PX)  # once per image, shared by its rectangles
         skipped_nan += pos.skipped_nan + neg.skipped_nan
         for label, rects in ((1, pos.rectangles), (0, neg.rectangles)):
