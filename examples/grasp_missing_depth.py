@@ -32,9 +32,8 @@ import numpy as np
 from _probe import finish, log
 
 from dlrobo_grasp import cornell, training
-from dlrobo_grasp.evaluate import HandSVM, Variant, _score_image, fit_network
+from dlrobo_grasp.evaluate import HandSVM, Variant, _score_image, fit_network, search_image
 from dlrobo_grasp.report import ORDERINGS, paired_difference
-from dlrobo_grasp.search import candidates, object_mask
 from dlrobo_grasp.training import FOCAL_PX, LARGE, SMALL
 
 VARIANTS = {
@@ -103,8 +102,6 @@ def detect(index, images: list[int], fraction: float, blob_px: float, svm, large
            shadow: bool = False) -> dict:  # fmt: skip
     """Each Table 2.3 row's rectangle metric on each of `images` (1 or 0; chance: the share of its random
     candidates), searched and scored on the holed frames."""
-    import cv2  # noqa: PLC0415
-
     rng, hits = np.random.default_rng([seed, 6]), {}
     for k in images:
         image = index.images[k]
@@ -113,12 +110,7 @@ def detect(index, images: list[int], fraction: float, blob_px: float, svm, large
         if read is None or not truths:
             continue
         rgb, depth = read
-        bgr = cv2.imread(str(image.background), cv2.IMREAD_COLOR) if image.background is not None else None
-        bg = None if bgr is None else np.ascontiguousarray(bgr[..., ::-1])
-        try:
-            rows = candidates(object_mask(rgb, bg, depth), depth, FOCAL_PX, "pr2")
-        except Exception:  # noqa: BLE001 - no object or no fitting candidate: a miss, as in the eval
-            rows = None
+        rows = search_image(image, rgb, depth)
         for name, (_, rect) in _score_image(rows, rgb, depth, truths, svm, large, small, rng)[0].items():
             hits.setdefault(name, []).append(rect)
     return hits

@@ -463,16 +463,7 @@ def _fold(index, cases, split, fold_of, fold, folds, iterations, seed, max_image
         if read is None or not truths:
             continue
         rgb, depth = read
-        bg = None
-        if image.background is not None:
-            import cv2  # noqa: PLC0415
-
-            bgr = cv2.imread(str(image.background), cv2.IMREAD_COLOR)
-            bg = None if bgr is None else np.ascontiguousarray(bgr[..., ::-1])
-        try:
-            rows = candidates(object_mask(rgb, bg, depth), depth, FOCAL_PX, "pr2")
-        except Exception:  # noqa: BLE001 - no object or no fitting candidate: counts as a miss
-            rows = None
+        rows = search_image(image, rgb, depth)
         hits, rects = _score_image(rows, rgb, depth, truths, svm, large, small, rng)
         trials = _execute(judge, image.number, hits, rects) if judge else {}
         for name, (p, r) in hits.items():
@@ -527,6 +518,21 @@ def _execute(judge: TrialJudge, number: int, hits: dict, rects: dict) -> dict[st
     if not rects:
         return dict.fromkeys(hits, 0.0)
     return {name: float(np.mean([judge.executes(number, r) for r in found])) for name, found in rects.items()}
+
+
+def search_image(image: cornell.CornellImage, rgb: np.ndarray, depth: np.ndarray) -> np.ndarray | None:
+    """The PR2 search space's candidates on the object the image shows (its background, where it has one,
+    helps find it); None where no object or no fitting candidate is found, which the eval counts as a miss."""
+    import cv2  # noqa: PLC0415
+
+    bg = None
+    if image.background is not None:
+        bgr = cv2.imread(str(image.background), cv2.IMREAD_COLOR)
+        bg = None if bgr is None else np.ascontiguousarray(bgr[..., ::-1])
+    try:
+        return candidates(object_mask(rgb, bg, depth), depth, FOCAL_PX, "pr2")
+    except Exception:  # noqa: BLE001 - no object or no fitting candidate
+        return None
 
 
 def _score_image(rows, rgb, depth, truths, svm, large, small, rng) -> tuple[dict, dict]:
