@@ -161,10 +161,13 @@ class GraspCommand:
 @dataclass(frozen=True)
 class GraspOutcome:
     """What a robot reports after executing a GraspCommand (approach, close, lift 30 cm, hold 1 s): the
-    command as sent and whether the gripper still holds the object at the end."""
+    command as sent, whether the gripper still holds the object at the end, and why not: "unreachable"
+    (no arm configuration within the joint limits), "collision" (the arm touched the table before the
+    close), "dropped" (closed, but the object was not held after the lift); "held" on success."""
 
     sent: GraspCommand
     held: bool
+    cause: str = ""
 
 
 @dataclass(frozen=True)

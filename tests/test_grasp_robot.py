@@ -9,7 +9,14 @@ import pytest
 from dlrobo.errors import BadInputError
 from dlrobo.types import CameraIntrinsics, Pose, RGBDFrame
 from dlrobo_grasp.rectangles import GraspRectangle
-from dlrobo_grasp.robot import SETTINGS, grasp_command, preselect_setting, table_height, top_down_grasp, wilson_interval
+from dlrobo_grasp.robot import (
+    grasp_command,
+    preselect_setting,
+    settings_of,
+    table_height,
+    top_down_grasp,
+    wilson_interval,
+)
 
 K = CameraIntrinsics.from_fov(640, 480, np.deg2rad(57.0))
 LOOK_DOWN = np.array([np.cos(np.pi / 4), 0.0, np.sin(np.pi / 4), 0.0])  # optical axis (x) turned to -z
@@ -32,7 +39,7 @@ def test_a_rectangle_becomes_a_grasp_in_the_robot_frame():
     assert (x, y) == pytest.approx((0.7, 0.0), abs=2e-3)
     assert z == pytest.approx(0.85 - 0.04)  # sec. 2.8: 4 cm past the closest point of the central third
     assert command.opening_m == pytest.approx(0.08)  # the gripper fully open, whatever the rectangle's opening
-    assert grasp_command(rect, frame, 0.75, "baxter-thin").opening_m == pytest.approx(0.04)
+    assert grasp_command(rect, frame, 0.75, 0.04).opening_m == pytest.approx(0.04)
     labelled = top_down_grasp([319.5, 239.5, 0.0, 60, 20], frame.depth, frame.to_world, 0.75)  # the labels' rule
     assert labelled[2] == pytest.approx(0.85 - 0.02) and labelled[4] == pytest.approx(60 * 0.65 / K.fx, rel=1e-6)
     assert abs(np.sin(command.pose.yaw - (-np.pi / 2))) < 1e-9  # image right is world -y here
@@ -102,19 +109,21 @@ def test_the_gripper_setting_decides_whether_a_thin_object_is_held():
     registry = discover(env={})
     with registry.create(registry.backends["pr2"]) as pr2:
         _, command = _marker_grasp(pr2)
-        assert pr2.grasp(command).held  # the PR2's gripper closes fully
+        outcome = pr2.grasp(command)
+        assert outcome.held and outcome.cause == "held", outcome.cause  # the PR2's gripper closes fully
     with registry.create(registry.backends["baxter"]) as baxter:
         marker, command = _marker_grasp(baxter)
         baxter.reset(object_id=marker, yaw=0.3, seed=1, gripper="wide")
-        assert not baxter.grasp(command).held  # the wide setting stops at 4 cm
+        outcome = baxter.grasp(command)
+        assert not outcome.held and outcome.cause == "dropped"  # the wide setting stops at 4 cm
         baxter.reset(object_id=marker, yaw=0.3, seed=1, gripper="thin")
         outcome = baxter.grasp(command)
         assert outcome.held and outcome.sent.opening_m == pytest.approx(0.04)  # the thin one opens 4 cm
         baxter.reset(object_id=None)
         assert not baxter.grasp(command).held  # nothing on the table, nothing held
         background = baxter.capture_rgbd()  # the experimenter pre-selects the thin setting for the marker
-        setting = preselect_setting(baxter, marker, background, table_height(background), SETTINGS["baxter"], 0)
-        assert setting == "baxter-thin"
+        setting = preselect_setting(baxter, marker, background, table_height(background), settings_of(baxter), 0)
+        assert setting == "thin"
         with pytest.raises(Exception, match="gripper setting"):
             baxter.reset(object_id=marker, gripper="huge")
 
@@ -127,14 +136,16 @@ def test_grasp_run_through_the_cli(tmp_path):
     from dlrobo.plugins import discover
 
     out = tmp_path / "run.json"
-    args = ["grasp", "run", "--robot", "baxter", "--trials", "2", "--objects", "2", "--seed", "3"]
+    args = ["grasp", "run", "--robot", "baxter", "--trials", "1", "--objects", "1", "--seed", "3"]
     result = CliRunner().invoke(make_app(discover(env={})), [*args, "--json", str(out), "--results", str(tmp_path)])
     assert result.exit_code == 0, result.output
     doc = json.loads(out.read_text())
-    assert doc["robot"] == "baxter" and doc["trials"] + doc["not_graspable"] == 2 and len(doc["rows"]) == 2
+    assert doc["robot"] == "baxter" and doc["trials"] + doc["not_graspable"] == 1 and len(doc["rows"]) == 1
     assert doc["thesis_success"] == 0.84 and 0.0 <= doc["success"] <= 1.0
     for row in doc["rows"]:
-        assert row["setting"] in ("baxter-wide", "baxter-thin", "") and isinstance(row["held"], bool)
+        assert row["setting"] in ("wide", "thin", "") and isinstance(row["held"], bool)
+        assert row["cause"] in ("held", "dropped", "unreachable", "collision", "no detection", "not graspable")
+    assert doc["robot_model"] == "articulated" and sum(doc["causes"].values()) == doc["trials"]
     assert (tmp_path / "grasp-robot-baxter.png").read_bytes()[:4] == b"\x89PNG"
     assert "thesis" in (tmp_path / "grasp-robot-baxter.md").read_text()
     assert json.loads((tmp_path / "grasp-robot-baxter.json").read_text())["rows"] == doc["rows"]

@@ -61,6 +61,7 @@ class Detection:
     probability: float
     first_pass: np.ndarray  # small-network probability of every candidate
     reranked: np.ndarray  # indices of the candidates the large network re-scored
+    second_pass: np.ndarray | None = None  # the large network's probability of each of them
 
 
 def detect_two_stage(
@@ -77,7 +78,7 @@ def detect_two_stage(
         raise BadInputError("no candidate rectangles to score")
     first, keep, second = score_two_stage(small, large, scaler, prepare_frame(rgb, depth_m, focal_px), rows, top)
     best = int(keep[int(np.argmax(second))])
-    return Detection(GraspRectangle.from_center(*rows[best]), float(second.max()), first, keep)
+    return Detection(GraspRectangle.from_center(*rows[best]), float(second.max()), first, keep, second)
 
 
 def plate_score_maps(

@@ -37,14 +37,13 @@ import numpy as np
 from dlrobo.errors import BadInputError
 from dlrobo.types import GraspCommand, Pose, RGBDFrame
 from dlrobo_grasp.rectangles import GraspRectangle
-from dlrobo_grasp.search import GRIPPERS
 
 SQUARE_M = 0.25  # objects are placed inside this square around the workspace centre
 PLACEMENT_TRIES = 5  # placements drawn for a trial until one has a viable grasp
 VIABILITY_GRASPS = 48  # hand-chosen grasps tried to find whether a placement has a viable one
 TOP_DOWN = np.array([0.0, 0.0, -1.0])
-SETTINGS = {"pr2": ("pr2",), "baxter": ("baxter-wide", "baxter-thin")}  # search spaces a robot tries
-BACKEND_SETTING = {"pr2": None, "baxter-wide": "wide", "baxter-thin": "thin"}  # the robot's gripper setting
+CAUSES = ("held", "dropped", "unreachable", "collision", "no detection")
+FALL_THROUGH = 5  # ranked rectangles tried in turn while the best ones are out of the arm's reach
 THESIS_SUCCESS = {"pr2": 0.89, "baxter": 0.84}  # Tables 2.4 and 2.5, 100 trials each
 LABEL_DEPTH_M = 0.02  # the labelling trials' fingertips: this far below the grasp point
 ROBOT_DEPTH_M = 0.14 - 0.10  # sec. 2.8: driven 14 cm forwards from a pre-grasp 10 cm back
@@ -144,12 +143,13 @@ def approach_grasp(row, frame: RGBDFrame, table_z: float, past_m: float = ROBOT_
     return end, approach, opening_axis / np.linalg.norm(opening_axis)
 
 
-def grasp_command(rect: GraspRectangle, frame: RGBDFrame, table_z: float, setting: str = "pr2",
+def grasp_command(rect: GraspRectangle, frame: RGBDFrame, table_z: float, opening_m: float = 0.08,
                   approach: str = "top-down") -> GraspCommand | None:  # fmt: skip
     """The GraspCommand (robot base frame) that executes a detected rectangle in `frame`, the gripper
-    `setting` fully open, the fingertips ROBOT_DEPTH_M past the grasp point. `approach`: "top-down" (straight
-    down at the rectangle's centre, past the highest point of its central third) or "normal" (sec. 2.8's
-    surface-normal approach, `approach_grasp`). None without depth."""
+    opened to `opening_m` (its setting's full width), the fingertips ROBOT_DEPTH_M past the grasp point.
+    `approach`: "top-down" (straight down at the rectangle's centre, past the highest point of its central third) or
+    "normal" (sec. 2.8's surface-normal approach, `approach_grasp`). None without depth.
+    """
     if approach not in APPROACHES:
         raise BadInputError(f"approach must be one of {', '.join(APPROACHES)}, got {approach!r}")
     cx, cy = rect.center
@@ -159,14 +159,14 @@ def grasp_command(rect: GraspRectangle, frame: RGBDFrame, table_z: float, settin
         if grasp is None:
             return None
         x, y, z, yaw, _ = grasp
-        return GraspCommand(Pose.from_yaw([x, y, z], yaw), TOP_DOWN, GRIPPERS[setting][1])
+        return GraspCommand(Pose.from_yaw([x, y, z], yaw), TOP_DOWN, opening_m)
     grasp = approach_grasp(row, frame, table_z)
     if grasp is None:
         return None
     end, vector, opening_axis = grasp
     down = -vector  # the pose's z axis points back along the approach, its x axis along the opening
     pose = Pose.from_matrix(end, np.stack([opening_axis, np.cross(down, opening_axis), down], axis=1))
-    return GraspCommand(pose, vector, GRIPPERS[setting][1])
+    return GraspCommand(pose, vector, opening_m)
 
 
 def table_height(background: RGBDFrame) -> float:
@@ -191,6 +191,7 @@ class Trial:
     held: bool
     rectangle: list | None  # corners in pixels, None when nothing was detected
     note: str = ""
+    cause: str = ""  # held, dropped, unreachable, collision, no detection (not graspable: the placement's)
 
 
 def run_trials(robot, pair, robot_name: str, trials: int, objects: int, seed: int,
@@ -207,6 +208,7 @@ def run_trials(robot, pair, robot_name: str, trials: int, objects: int, seed: in
     if approach not in APPROACHES:
         raise BadInputError(f"--approach must be one of {', '.join(APPROACHES)}, got {approach!r}")
     rng = np.random.default_rng([seed, 28])
+    settings = settings_of(robot)
     catalogue = robot.object_catalogue()
     chosen = [catalogue[int(k)] for k in rng.choice(len(catalogue), size=min(objects, len(catalogue)), replace=False)]
     robot.reset(object_id=None, seed=seed)
@@ -220,7 +222,7 @@ def run_trials(robot, pair, robot_name: str, trials: int, objects: int, seed: in
         record = {"number": number, "object_id": obj["object_id"], "category": obj["category"], "name": obj["name"]}
         if obj["object_id"] not in preselected:
             preselected[obj["object_id"]] = preselect_setting(robot, obj["object_id"], background, table_z,
-                                                              settings_of(robot_name), seed)  # fmt: skip
+                                                              settings, seed)  # fmt: skip
         setting = preselected[obj["object_id"]]
         seen = 0  # placements where the object was segmented and some candidate fits a gripper setting
         for attempt in range(PLACEMENT_TRIES):
@@ -229,12 +231,13 @@ def run_trials(robot, pair, robot_name: str, trials: int, objects: int, seed: in
             scene = {"object_id": obj["object_id"], "x": float(x), "y": float(y), "yaw": yaw, "seed": noise}
             robot.reset(**scene)
             frame = robot.capture_rgbd()
-            mask, searched = _candidates(frame, background, (setting,))
+            mask, searched = _candidates(frame, background, {setting: settings[setting]})
             seen += bool(searched)
-            if _viable(robot, frame, mask, searched, table_z, scene, rng):
+            if _viable(robot, frame, mask, searched, settings, table_z, scene, rng):
                 break
         else:
-            trial = Trial(**record, setting="", probability=0.0, held=False, rectangle=None, note="not graspable")
+            trial = Trial(**record, setting="", probability=0.0, held=False, rectangle=None, note="not graspable",
+                          cause="not graspable")  # fmt: skip
             done.append(trial)
             why = (
                 "no viable grasp"
@@ -246,36 +249,49 @@ def run_trials(robot, pair, robot_name: str, trials: int, objects: int, seed: in
             continue
         rows = searched[setting]  # a viable placement has candidates
         det = detect_two_stage(pair.small, pair.large, pair.scaler, frame.rgb, frame.depth, rows, frame.intrinsics.fx)
-        command = grasp_command(det.rectangle, frame, table_z, setting, approach)
-        if command is None:
-            outcome_held, note = False, "no depth at the detected grasp"
-        else:
-            if BACKEND_SETTING.get(setting) is not None:
-                robot.reset(**scene, gripper=BACKEND_SETTING[setting])
-            outcome_held, note = robot.grasp(command).held, ""
+        if len(settings) > 1:
+            robot.reset(**scene, gripper=setting)
+        rect, outcome_held, note, cause = det.rectangle, False, "", "no detection"
+        # the large network's ranking: an unreachable rectangle falls through to the next-ranked one
+        ranked = det.reranked[np.argsort(-det.second_pass)] if det.second_pass is not None else [None]
+        for k, index in enumerate(ranked[:FALL_THROUGH]):
+            rect = det.rectangle if index is None or k == 0 else GraspRectangle.from_center(*rows[index])
+            command = grasp_command(rect, frame, table_z, settings[setting][1], approach)
+            if command is None:
+                note, cause = "no depth at the detected grasp", "no detection"
+                continue
+            outcome = robot.grasp(command)
+            outcome_held, cause = outcome.held, outcome.cause or ("held" if outcome.held else "dropped")
+            note = f"rank {k + 1}" if k else ""
+            if cause != "unreachable":
+                break
         trial = Trial(**record, setting=setting, probability=det.probability, held=outcome_held,
-                      rectangle=det.rectangle.corners.round(2).tolist(), note=note)  # fmt: skip
+                      rectangle=rect.corners.round(2).tolist(), note=note, cause=cause)  # fmt: skip
         done.append(trial)
         if len(frames) < keep_frames:
             frames.append((frame.rgb, trial))
-        extra = "".join(f", {v}" for v in (trial.setting, trial.note) if v)
+        extra = "".join(f", {v}" for v in (trial.setting, trial.cause, trial.note) if v)
         verdict = "held" if trial.held else "failed"
         log(f"trial {number + 1}/{trials}: {obj['name']} ({obj['category']}) {verdict}{extra}")
     return done, frames
 
 
-def settings_of(robot_name: str) -> tuple[str, ...]:
-    """The search spaces a robot tries (a third-party robot: the PR2's)."""
-    return SETTINGS.get(robot_name, ("pr2",))
+def settings_of(robot) -> dict[str, tuple[float, float]]:
+    """The robot's gripper settings, name -> (smallest, largest) opening in metres: the search space each
+    constrains the detector to (Fig. 2.10). From the backend, never from its name."""
+    declared = getattr(robot, "gripper_settings", None)
+    if not declared:  # a backend without settings: one, its gripper's full opening down to closed
+        declared = {"default": (robot.limits.get("gripper_max_opening_m", 0.08), 0.0)}
+    return {name: (float(closed), float(widest)) for name, (widest, closed) in declared.items()}
 
 
-def preselect_setting(robot, object_id: int, background: RGBDFrame, table_z: float, settings: tuple[str, ...],
-                      seed: int) -> str:  # fmt: skip
+def preselect_setting(robot, object_id: int, background: RGBDFrame, table_z: float,
+                      settings: dict[str, tuple[float, float]], seed: int) -> str:  # fmt: skip
     """The gripper setting the experimenter pre-selects for an object (sec. 2.8, Baxter): with the object at
     the square's centre, the setting under which more of VIABILITY_GRASPS hand-chosen grasps hold (a tie: the
     first setting)."""
     if len(settings) == 1:
-        return settings[0]
+        return next(iter(settings))
     scene = {"object_id": object_id, "x": 0.0, "y": 0.0, "yaw": 0.0, "seed": seed}
     robot.reset(**scene)
     frame = robot.capture_rgbd()
@@ -283,11 +299,12 @@ def preselect_setting(robot, object_id: int, background: RGBDFrame, table_z: flo
     holds = {}
     for setting, rows in searched.items():
         rng = np.random.default_rng([seed, 29, object_id])
-        holds[setting] = sum(_hand_chosen(robot, frame, mask, setting, rows, table_z, scene, rng))
+        holds[setting] = sum(_hand_chosen(robot, frame, mask, setting, settings[setting], rows, table_z, scene, rng))
     return max(settings, key=lambda s: holds.get(s, -1))
 
 
-def _candidates(frame: RGBDFrame, background: RGBDFrame, settings: tuple[str, ...]) -> tuple[np.ndarray | None, dict]:
+def _candidates(frame: RGBDFrame, background: RGBDFrame,
+                settings: dict[str, tuple[float, float]]) -> tuple[np.ndarray | None, dict]:  # fmt: skip
     """(the object's mask, the candidate rows of each gripper setting that has any); (None, {}) without an
     object."""
     from dlrobo_grasp.search import candidates, object_mask  # noqa: PLC0415
@@ -297,31 +314,32 @@ def _candidates(frame: RGBDFrame, background: RGBDFrame, settings: tuple[str, ..
     except BadInputError:
         return None, {}
     found = {}
-    for setting in settings:
+    for setting, span in settings.items():
         try:
-            found[setting] = candidates(obj, frame.depth, frame.intrinsics.fx, setting)
+            found[setting] = candidates(obj, frame.depth, frame.intrinsics.fx, span)
         except BadInputError:
             continue  # nothing fits this gripper setting here
     return obj.mask, found
 
 
-def _hand_chosen(robot, frame: RGBDFrame, mask, setting: str, rows: np.ndarray, table_z: float, scene: dict,
-                 rng: np.random.Generator):  # fmt: skip
+def _hand_chosen(robot, frame: RGBDFrame, mask, setting: str, span: tuple[float, float], rows: np.ndarray,
+                 table_z: float, scene: dict, rng: np.random.Generator):  # fmt: skip
     """Whether each of up to VIABILITY_GRASPS hand-chosen grasps of one gripper setting holds (lazily, each a
     fresh try of the same scene)."""
     from dlrobo_grasp.dataset import trial_order  # noqa: PLC0415
 
-    if BACKEND_SETTING.get(setting) is not None:
-        robot.reset(**scene, gripper=BACKEND_SETTING[setting])
+    if len(settings_of(robot)) > 1:
+        robot.reset(**scene, gripper=setting)
     for k in trial_order(rows, mask, rng)[:VIABILITY_GRASPS]:
-        command = grasp_command(GraspRectangle.from_center(*rows[k]), frame, table_z, setting)
+        command = grasp_command(GraspRectangle.from_center(*rows[k]), frame, table_z, span[1])
         yield command is not None and robot.grasp(command).held
 
 
-def _viable(robot, frame: RGBDFrame, mask, searched: dict, table_z: float, scene: dict,
+def _viable(robot, frame: RGBDFrame, mask, searched: dict, settings: dict, table_z: float, scene: dict,
             rng: np.random.Generator) -> bool:  # fmt: skip
     """Whether some hand-chosen grasp of this placement holds."""
-    return any(any(_hand_chosen(robot, frame, mask, s, rows, table_z, scene, rng)) for s, rows in searched.items())
+    return any(any(_hand_chosen(robot, frame, mask, s, settings[s], rows, table_z, scene, rng))
+               for s, rows in searched.items())  # fmt: skip
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -334,7 +352,7 @@ def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, flo
     return (float(centre - half), float(centre + half))
 
 
-def summary(trials: list[Trial], robot_name: str) -> dict:
+def summary(trials: list[Trial], robot_name: str, robot_model: str = "articulated") -> dict:
     """Success over the trials with a viable placement (the thesis's rate), with its 95% interval."""
     counted = [t for t in trials if t.note != "not graspable"]
     held = sum(t.held for t in counted)
@@ -350,6 +368,8 @@ def summary(trials: list[Trial], robot_name: str) -> dict:
         "ci95": [low, high],
         "thesis_success": THESIS_SUCCESS.get(robot_name),
         "by_category": {c: {"trials": len(v), "success": float(np.mean(v))} for c, v in sorted(by_category.items())},
-        "settings": {s: sum(t.setting == s for t in trials) for s in settings_of(robot_name)},
+        "settings": {s: sum(t.setting == s for t in trials) for s in dict.fromkeys(t.setting for t in trials) if s},
+        "robot_model": robot_model,
+        "causes": {c: sum(t.cause == c for t in counted) for c in CAUSES},
         "rows": [t.__dict__ for t in trials],
     }

@@ -99,11 +99,16 @@ def _rotation(angle_rad: float, centre: tuple[float, float]) -> np.ndarray:
     return cv2.getRotationMatrix2D(centre, np.rad2deg(angle_rad), 1.0)
 
 
-def candidates(obj: ObjectMask, depth_m: np.ndarray, focal_px: float, gripper: str = "pr2") -> np.ndarray:
-    """(K, 5) float32 rows (cx, cy, angle_rad, opening_px, jaw_px) of every admissible candidate."""
-    if gripper not in GRIPPERS:
+def candidates(obj: ObjectMask, depth_m: np.ndarray, focal_px: float,
+               gripper: str | tuple[float, float] = "pr2") -> np.ndarray:  # fmt: skip
+    """(K, 5) float32 rows (cx, cy, angle_rad, opening_px, jaw_px) of every admissible candidate. `gripper`:
+    a named search space of GRIPPERS, or the (smallest, largest) opening in metres a robot's setting spans."""
+    if isinstance(gripper, tuple):
+        lo, hi = (float(v) for v in gripper)
+    elif gripper in GRIPPERS:
+        lo, hi = GRIPPERS[gripper]
+    else:
         raise BadInputError(f"unknown gripper {gripper!r}; choose from {', '.join(GRIPPERS)}")
-    lo, hi = GRIPPERS[gripper]
     x0, y0, x1, y1 = obj.box
     xs = np.arange(x0, x1, STRIDE_PX) + 0.5
     ys = np.arange(y0, y1, STRIDE_PX) + 0.5
@@ -138,5 +143,5 @@ def candidates(obj: ObjectMask, depth_m: np.ndarray, focal_px: float, gripper: s
                 np.stack([cx[centre_of], cy[centre_of], np.full(n, angle), sizes[size_of, 0], sizes[size_of, 1]], 1)
             )
     if not rows:
-        raise BadInputError(f"no candidate rectangle fits the {gripper} gripper on this object")
+        raise BadInputError(f"no candidate rectangle fits the gripper {gripper} on this object")
     return np.concatenate(rows).astype(np.float32)

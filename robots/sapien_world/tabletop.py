@@ -1,0 +1,389 @@
+"""A robot from its published description at a white table, in SAPIEN: the shared machinery of PR2 and Baxter.
+
+Two scenes, as for the dataset: a render scene (robot, table, object visuals and the robot's cameras),
+kept for the process because every new scene pays seconds of shader compilation, and a fresh physics
+scene for every grasp (PhysX carries contact state from trial to trial otherwise). The render scene's
+robot is posed from joint values only; the physics scene's robot is driven by its joint controllers.
+
+A grasp follows sec. 2.8: IK for the pre-grasp 10 cm back from the grasping point along the approach and
+for the path 14 cm forwards, a joint-space motion there from the stowed arm (out of the camera's view),
+the fingers opened to the setting's full width, the straight drive forwards, close, lift 30 cm, hold 1 s;
+the object held at the end is a success. Every outcome has its cause: unreachable (no IK solution
+within the joint limits), collision (an arm link touched the table before the close), dropped, held.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import sapien
+
+from dlrobo.types import Pose, RGBDFrame
+from dlrobo_sapien.arm import Arm, ArmKinematics, ArmSpec, load_robot
+from dlrobo_sapien.grasping import Placement, _add_collision, _pose, kinect_noise
+from dlrobo_sapien.objects import ObjectSpec, mesh
+from dlrobo_sapien.scene import KinectCamera, look_at, new_scene, to_sapien
+
+PRE_GRASP_M = 0.10  # sec. 2.8: the gripper starts 10 cm back from the grasping point
+DRIVE_M = 0.14  # ... and is driven 14 cm forwards
+LIFT_M, HOLD_S = 0.30, 1.0
+HELD_RISE_M = 0.15  # the object must end at least this far above where it lay
+TIMESTEP_S = 1 / 500
+TABLE_COLOUR = (0.93, 0.93, 0.9)
+FLOOR_COLOUR = (0.35, 0.3, 0.25)
+
+
+@dataclass(frozen=True)
+class Table:
+    top_z: float  # metres in the robot's base frame
+    centre_xy: tuple[float, float]
+    half_xy: tuple[float, float]
+    thickness: float = 0.05
+    floor_z: float = 0.0
+
+    def add(self, scene: sapien.Scene, visual: bool) -> None:
+        if visual:
+            floor = sapien.render.RenderMaterial(base_color=[*FLOOR_COLOUR, 1.0])
+            scene.add_ground(self.floor_z, render_material=floor)
+        else:
+            scene.add_ground(self.floor_z)
+        b = scene.create_actor_builder()
+        pose = sapien.Pose([*self.centre_xy, self.top_z - self.thickness / 2])
+        half = [*self.half_xy, self.thickness / 2]
+        b.add_box_collision(pose, half)
+        if visual:
+            b.add_box_visual(pose, half, sapien.render.RenderMaterial(base_color=[*TABLE_COLOUR, 1.0], roughness=0.8))
+        b.build_static(name="table")
+
+
+@dataclass
+class GraspRun:
+    """What one executed grasp did: its cause, the joint trace (time, commanded, measured arm angles), the
+    tool's distance to the pre-grasp target when it got there, and snapshots for pictures."""
+
+    cause: str
+    trace: list
+    pre_grasp_error_m: float | None = None
+    snapshots: dict | None = None
+
+
+class RobotTable:
+    """The render scene and per-grasp physics of one robot at a table.
+
+    `camera_link` and `camera_mount` (4x4, in that link's frame) place the head RGB-D camera; the joint
+    values `spec.home` stow the arm out of its view."""
+
+    def __init__(self, spec: ArmSpec, table: Table, workspace: np.ndarray, camera_link: str, camera_mount: np.ndarray,
+                 tip_reach_m: float = 0.0):  # fmt: skip
+        self.spec, self.table, self.workspace = spec, table, np.asarray(workspace, float)
+        self.tip_reach_m = tip_reach_m
+        self.kin = ArmKinematics(spec)
+        self.scene = new_scene(TIMESTEP_S)
+        table.add(self.scene, visual=True)
+        self.robot = load_robot(self.scene, spec.urdf, visual=True)
+        self.index = {j.name: k for k, j in enumerate(self.robot.get_active_joints())}
+        self.links = {link.name: link for link in self.robot.get_links()}
+        self.home = np.zeros(len(self.index))
+        for name, value in spec.home.items():
+            self.home[self.index[name]] = value
+        self.pose_robot(self.home)
+        self.camera_link, self.camera_mount = camera_link, np.asarray(camera_mount, float)
+        self.camera = KinectCamera(self.scene, self.camera_pose(), name="head_rgbd")
+        self._outside = None
+        self._object_entity = None
+        self._meshes = tempfile.TemporaryDirectory(prefix="dlrobo-robot-objects-")
+
+    def use(self, spec: ArmSpec, tip_reach_m: float) -> None:
+        """Execute grasps with another hand on the same arm (a finger setting); the render scene stays."""
+        self.spec, self.tip_reach_m = spec, tip_reach_m
+
+    def home_joints(self) -> dict[str, float]:
+        return {name: float(self.home[k]) for name, k in self.index.items()}
+
+    def stow(self, tool_position, rotation: np.ndarray) -> None:
+        """Make the arm's home the IK solution that holds the tool at `tool_position` (a place beside the
+        table, out of the head camera's view), its fingers turned by `rotation` (a grasp frame)."""
+        target = np.eye(4)
+        target[:3, :3], target[:3, 3] = rotation @ self.spec.tool_from_grasp, tool_position
+        seed = np.array([self.spec.home[n] for n in self.spec.arm_joints])
+        angles = self.kin.solve(target, seed, tries=12)
+        if angles is None:
+            raise RuntimeError(f"the stowed pose {tool_position} is out of the arm's reach")
+        for name, value in zip(self.spec.arm_joints, angles, strict=True):
+            self.home[self.index[name]] = value
+        self.pose_robot(self.home)
+
+    # -- the render scene -------------------------------------------------------------------------
+    def pose_robot(self, qpos: np.ndarray) -> None:
+        self.robot.set_qpos(np.asarray(qpos, np.float32))
+
+    def link_pose(self, name: str) -> np.ndarray:
+        return self.links[name].entity_pose.to_transformation_matrix()
+
+    def camera_pose(self) -> Pose:
+        """The head camera in the robot's base frame, from the robot's own link pose."""
+        m = self.link_pose(self.camera_link) @ self.camera_mount
+        return Pose.from_matrix(m[:3, 3], m[:3, :3])
+
+    def _mesh_file(self, spec: ObjectSpec) -> Path:
+        path = Path(self._meshes.name) / f"object_{spec.object_id:04d}.obj"
+        if not path.exists():
+            mesh(spec).export(path)
+        return path
+
+    def place_visual(self, spec: ObjectSpec | None, placement: Placement, pose: np.ndarray | None = None) -> None:
+        """Show `spec` at `placement` on a body at the table origin, or at the body's world `pose` (a
+        physics snapshot); None clears."""
+        if self._object_entity is not None:
+            self.scene.remove_entity(self._object_entity)
+            self._object_entity = None
+        if spec is None:
+            return
+        b = self.scene.create_actor_builder()
+        mat = sapien.render.RenderMaterial(
+            base_color=[*spec.color, 1.0],
+            roughness=0.15 if spec.surface == "glossy" else 0.7,
+            metallic=0.3 if spec.surface == "glossy" else 0.0,
+        )
+        local = sapien.Pose([placement.x, placement.y, 0.0], _yaw_quat(placement.yaw))
+        b.add_visual_from_file(str(self._mesh_file(spec)), local, (1.0, 1.0, 1.0), mat)
+        self._object_entity = b.build_static(name="object")
+        origin = self.table_origin()
+        self._object_entity.set_pose(sapien.Pose(origin) if pose is None else sapien.Pose(pose))
+
+    def table_origin(self) -> np.ndarray:
+        return np.array([self.workspace[0], self.workspace[1], self.table.top_z])
+
+    def capture(self, spec: ObjectSpec | None, placement: Placement, rng: np.random.Generator) -> RGBDFrame:
+        """A head-camera frame with the arm stowed and the object (or nothing) on the table, Kinect noise."""
+        self.pose_robot(self.home)
+        self.place_visual(spec, placement)
+        self.camera.move(self.camera_pose())
+        frame = self.camera.capture()
+        seg = self.camera._camera.get_picture("Segmentation")[..., 1]
+        on_object = (
+            seg == self._object_entity.per_scene_id if self._object_entity is not None else np.zeros(seg.shape, bool)
+        )
+        noisy = kinect_noise(frame.depth, on_object, spec, rng, frame.intrinsics.fx)
+        return RGBDFrame(frame.rgb, noisy, frame.intrinsics, camera_pose=frame.camera_pose, timestamp=frame.timestamp)
+
+    def outside_view(self, qpos: np.ndarray, spec: ObjectSpec | None, placement: Placement,
+                     object_pose: np.ndarray | None) -> np.ndarray:  # fmt: skip
+        """An RGB picture of the robot at `qpos` and the object (placed at `placement` on a body now at the
+        world pose `object_pose`), from beside the table."""
+        if self._outside is None:
+            c = self.table_origin()
+            eye = c + np.array([0.9, -1.3, 0.75])
+            look = look_at(eye, c + np.array([-0.3, 0.0, 0.15]))
+            self._outside = self.scene.add_camera("outside", 480, 360, np.deg2rad(50), 0.05, 10.0)
+            self._outside.set_entity_pose(to_sapien(look))
+        self.pose_robot(qpos)
+        self.place_visual(spec, placement, object_pose)
+        self.scene.update_render()
+        self._outside.take_picture()
+        rgb = np.clip(self._outside.get_picture("Color")[..., :3] * 255 + 0.5, 0, 255).astype(np.uint8)
+        self.pose_robot(self.home)
+        return rgb
+
+    # -- physics ------------------------------------------------------------------------------------
+    def new_trial(self, spec: ObjectSpec, placement: Placement, opening_m: float):
+        """A fresh physics scene: floor, table, the object resting where it was placed, the robot at home."""
+        scene = sapien.Scene()
+        scene.set_timestep(TIMESTEP_S)
+        self.table.add(scene, visual=False)
+        b = scene.create_actor_builder()
+        material = sapien.physx.PhysxMaterial(0.9, 0.7, 0.0)
+        for part in spec.parts:
+            _add_collision(b, part, _pose(part, placement), material, spec.density)
+        obj = b.build(name="object")
+        obj.set_pose(sapien.Pose(self.table_origin()))
+        arm = Arm(scene, self.spec, self.kin, home=self.home_joints())
+        arm.teleport(opening_m)
+        return scene, arm, obj
+
+    def execute(self, spec: ObjectSpec, placement: Placement, end: np.ndarray, rotation: np.ndarray,
+                approach: np.ndarray, opening_m: float, closed_m: float, *, servo=None,
+                snapshots: bool = False) -> GraspRun:  # fmt: skip
+        """Sec. 2.8's grasp of the object: `end` is where the fingertips stop, `rotation` the grasp frame (x
+        along the opening axis, z back along the approach). `servo(arm, obj)` may correct the pre-grasp (a
+        3-vector offset, world frame) before the drive forwards."""
+        scene, arm, obj = self.new_trial(spec, placement, opening_m)
+        tool_r = rotation @ self.spec.tool_from_grasp
+        approach = np.asarray(approach, float) / np.linalg.norm(approach)
+
+        def tool(point):
+            m = np.eye(4)
+            m[:3, :3], m[:3, 3] = tool_r, point
+            return m
+
+        end = np.asarray(end, float) - self.tip_reach_m * approach  # the tool frame, not the fingertips
+        pre = end - DRIVE_M * approach  # PRE_GRASP_M back from the grasping point, 14 cm from the end
+        pre_angles = self.kin.solve(tool(pre), arm.arm_targets(), tries=8)
+        if pre_angles is None:
+            return GraspRun("unreachable", [])
+        forward = _line_ik(self.kin, [tool(pre + DRIVE_M * approach * k / 14) for k in range(1, 15)], pre_angles)
+        lift = None
+        if forward is not None:
+            top = end + np.array([0.0, 0.0, LIFT_M])
+            lift = _line_ik(self.kin, [tool(end + (top - end) * k / 15) for k in range(1, 16)], forward[-1])
+        if forward is None or lift is None:
+            return GraspRun("unreachable", [])
+        table_links = _table_watch(scene, arm)
+        arm.keep_trace = True
+        arm.watch = table_links
+        shots: dict = {}
+        start_z = float(obj.get_pose().p[2])
+        try:
+            if not arm.move_to(pre_angles) or not arm.hold(0.3):
+                return GraspRun("collision", arm.trace)
+            error = float(np.linalg.norm(arm.tool_pose()[:3, 3] - pre))
+            if servo is not None:
+                offset = servo(arm, obj, tool(pre))
+                if offset is not None and np.linalg.norm(offset) > 0:
+                    forward = _line_ik(self.kin, [tool(pre + offset + DRIVE_M * approach * k / 14)
+                                                  for k in range(0, 15)], pre_angles)  # fmt: skip
+                    if forward is None:
+                        return GraspRun("unreachable", arm.trace, error)
+                    top = end + offset + np.array([0.0, 0.0, LIFT_M])
+                    lift = _line_ik(self.kin, [tool(end + offset + (top - end - offset) * k / 15)
+                                               for k in range(1, 16)], forward[-1])  # fmt: skip
+                    if lift is None:
+                        return GraspRun("unreachable", arm.trace, error)
+            if not arm.follow(forward, 1.0) or not arm.hold(0.2):
+                return GraspRun("collision", arm.trace, error)
+            arm.watch = None  # from the close on, the fingers may press the object onto the table
+            arm.grip(closed_m, 0.6)
+            arm.hold(0.2)
+            if snapshots:
+                shots["close"] = (np.asarray(arm.robot.get_qpos(), float), obj.get_pose().to_transformation_matrix())
+            arm.follow(lift, 1.2)
+            arm.hold(HOLD_S)
+            if snapshots:
+                shots["lift"] = (np.asarray(arm.robot.get_qpos(), float), obj.get_pose().to_transformation_matrix())
+            held = float(obj.get_pose().p[2]) - start_z > HELD_RISE_M
+            return GraspRun("held" if held else "dropped", arm.trace, error, shots)
+        finally:
+            arm.watch = None
+
+
+def _line_ik(kin: ArmKinematics, poses: list[np.ndarray], seed: np.ndarray) -> list[np.ndarray] | None:
+    out = []
+    for pose in poses:
+        angles = kin.solve(pose, seed, tries=1)
+        if angles is None:
+            return None
+        out.append(angles)
+        seed = angles
+    return out
+
+
+def _table_watch(scene: sapien.Scene, arm: Arm):
+    """True once a robot link touches the table (asked every 10 steps)."""
+    robot_links = {link.entity for link in arm.robot.get_links()}
+    count = [0]
+
+    def touched() -> bool:
+        count[0] += 1
+        if count[0] % 10:
+            return False
+        for contact in scene.get_contacts():
+            a, b = contact.bodies[0].entity, contact.bodies[1].entity
+            on_table = "table" in (a.name, b.name) and (a in robot_links or b in robot_links)
+            if on_table and any(p.impulse.any() for p in contact.points):
+                return True
+        return False
+
+    return touched
+
+
+def _yaw_quat(yaw: float) -> np.ndarray:
+    return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
+
+
+def finger_gap_table(urdf: Path, fingers_at: Callable[[float], dict[str, float]], tips: tuple[str, str], frame: str,
+                     upper: float, samples: int = 24) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """(gaps, values): the inner gap (m) between the two fingertip links' collision shapes across `frame`'s y
+    axis, measured on the description's own geometry with the finger joints at `fingers_at(value)`."""
+    scene = sapien.Scene()
+    robot = load_robot(scene, urdf, visual=False)
+    index = {j.name: k for k, j in enumerate(robot.get_active_joints())}
+    links = {link.name: link for link in robot.get_links()}
+    values = np.linspace(0.0, upper, samples)
+    gaps = []
+    for v in values:
+        q = np.zeros(len(index), np.float32)
+        for name, value in fingers_at(float(v)).items():
+            q[index[name]] = value
+        robot.set_qpos(q)
+        inv = np.linalg.inv(links[frame].entity_pose.to_transformation_matrix())
+        a, b = (_shape_points(links[tip]) @ inv[:3, :3].T[:, 1] + inv[1, 3] for tip in tips)
+        gaps.append(a.min() - b.max() if a.mean() > b.mean() else b.min() - a.max())
+    return np.array(gaps), values
+
+
+def _shape_points(link) -> np.ndarray:
+    out = []
+    for shape in link.get_collision_shapes():
+        local = shape.get_local_pose().to_transformation_matrix()
+        world = link.entity_pose.to_transformation_matrix() @ local
+        if hasattr(shape, "get_vertices"):
+            v = np.asarray(shape.get_vertices()) * np.asarray(shape.get_scale())
+        else:  # a box
+            h = np.asarray(shape.half_size)
+            v = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * h
+        out.append(v @ world[:3, :3].T + world[:3, 3])
+    return np.concatenate(out)
+
+
+def tip_reach(urdf: Path, tips: tuple[str, ...], tool_link: str, axis: int,
+              joints: dict[str, float] | None = None) -> float:  # fmt: skip
+    """How far the fingertips reach past the tool frame along its `axis` (the approach), in metres, with the
+    finger `joints` where they are during the approach (fully open: a PR2's tips swing back as they open)."""
+    scene = sapien.Scene()
+    robot = load_robot(scene, urdf, visual=False)
+    if joints:
+        index = {j.name: k for k, j in enumerate(robot.get_active_joints())}
+        q = np.zeros(len(index), np.float32)
+        for name, value in joints.items():
+            q[index[name]] = value
+        robot.set_qpos(q)
+    links = {link.name: link for link in robot.get_links()}
+    inv = np.linalg.inv(links[tool_link].entity_pose.to_transformation_matrix())
+    pts = np.concatenate([_shape_points(links[t]) for t in tips])
+    return float((pts @ inv[:3, :3].T + inv[:3, 3])[:, axis].max())
+
+
+def aim_camera(rt: RobotTable, pan: str, eye: np.ndarray, target: np.ndarray) -> None:
+    """Pan the head towards `target`, then mount the camera on the head link at the world point `eye`, looking
+    at `target` (a camera on a fixed bracket: the head has no tilt joint)."""
+    head = rt.link_pose(rt.camera_link)
+    rt.home[rt.index[pan]] = np.arctan2(target[1] - head[1, 3], target[0] - head[0, 3])
+    rt.pose_robot(rt.home)
+    view = look_at(eye, target)
+    world = np.eye(4)
+    world[:3, :3], world[:3, 3] = view.rotation(), view.position
+    rt.camera_mount = np.linalg.inv(rt.link_pose(rt.camera_link)) @ world
+    rt.camera.move(rt.camera_pose())
+
+
+def point_head(rt: RobotTable, pan: str, tilt: str | None, target: np.ndarray, iterations: int = 6) -> None:
+    """Turn the head joints so the camera's optical axis passes through `target` (a few fixed-point steps)."""
+    for _ in range(iterations):
+        rt.pose_robot(rt.home)
+        pose = rt.camera_pose()
+        forward = pose.rotation()[:, 0]
+        want = target - pose.position
+        want /= np.linalg.norm(want)
+        d_pan = np.arctan2(want[1], want[0]) - np.arctan2(forward[1], forward[0])
+        rt.home[rt.index[pan]] += d_pan
+        if tilt is not None:
+            d_tilt = np.arcsin(-want[2]) - np.arcsin(-forward[2])
+            rt.home[rt.index[tilt]] += d_tilt
+    rt.pose_robot(rt.home)
+
+
+TOP_DOWN_GRASP = np.column_stack([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # jaws along y, approach -z
