@@ -51,7 +51,8 @@ def test_the_arm_follows_its_trajectory_and_reaches_a_target(name):
         frame = backend.capture_rgbd()
         forward = frame.camera_pose.rotation()[:, 0]
         to_table = rt.table_origin() - frame.camera_pose.position
-        assert np.degrees(np.arccos(forward @ to_table / np.linalg.norm(to_table))) < 3.0
+        cosine = np.clip(forward @ to_table / np.linalg.norm(to_table), -1.0, 1.0)
+        assert np.degrees(np.arccos(cosine)) < 3.0
         # out of reach: 2 m in front of the robot
         far = target.copy()
         far[:3, 3] = [2.0, 0.2, rt.table.top_z + 0.1]

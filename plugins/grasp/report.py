@@ -246,10 +246,11 @@ def _robot_md(result: dict) -> str:
         "",
         "Produced by `dlrobo grasp run`. Protocol of sec. 2.8: a background frame of the empty table, then",
         "per trial one object at a random position and yaw inside a 25 cm square, one Kinect frame, the",
-        "two-stage detector's best rectangle turned into a top-down grasp, executed in SAPIEN physics as",
-        "sec. 2.8 does (the gripper fully open, driven 14 cm from a pre-grasp 10 cm back, i.e. its",
-        "fingertips 4 cm past the grasp point; close, lift 30 cm, hold 1 s; success when the object is",
-        "still held; the arm places the gripper within 5 mm, the PR2's precision in the thesis), approach: "
+        "two-stage detector's best rectangle turned into a grasp, executed in SAPIEN physics by the robot's",
+        f"arm ({result.get('robot_model', 'floating gripper')}) as sec. 2.8 does (IK within the joint limits, the",
+        "gripper fully open, driven 14 cm from a pre-grasp 10 cm back, i.e. its fingertips 4 cm past the",
+        "grasp point; close, lift 30 cm, hold 1 s; success when the object is still held; an unreachable",
+        "rectangle falls through to the next-ranked one), approach: "
         + {"top-down": "straight down.", "normal": "against the surface normal."}[result.get("approach", "top-down")],
         "Objects",
         "from another draw of the procedural library than the training data (new to the detector).",
@@ -270,6 +271,11 @@ def _robot_md(result: dict) -> str:
         "|---|---|---|",
         *(f"| {c} | {v['trials']} | {v['success']:.2f} |" for c, v in result["by_category"].items()),
         "",
+        *(
+            ["Outcomes of the counted trials: " + ", ".join(f"{c} {n}" for c, n in result["causes"].items()) + ".", ""]
+            if "causes" in result
+            else []
+        ),
         "Gripper settings used: " + ", ".join(f"{s} {n}" for s, n in result["settings"].items()) + ".",
         *(
             [
