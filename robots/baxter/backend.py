@@ -4,9 +4,9 @@ electric parallel gripper with sec. 2.8's two finger settings (wide: opens 8 cm,
 
 The settings move the fingers' mounting slots, as the real gripper's do: the description's finger joints
 (a 2 x 2.08 cm stroke) are shifted outwards so that the closed gap is the setting's. `reset(...,
-gripper="thin")` swaps them. Baxter's arm is compliant (series-elastic joints): here its joint drives are
-soft and its controller feeds gravity forward only for the arm as Baxter's model knows it, so the hand
-lands off the commanded pose by what the drives leave (measured: docs/notes/grasp.md).
+gripper="thin")` swaps them. Baxter's arm is compliant (series-elastic joints): its joint drives here are
+softer than the PR2's, with gravity fed forward; they still settle within 1 mm, so the thesis's 2 cm errors
+and the visual servoing that corrects them are not modelled yet (docs/notes/grasp.md).
 """
 
 from __future__ import annotations

@@ -166,9 +166,10 @@ def load_robot(scene: sapien.Scene, urdf: Path, *, visual: bool = True):
 class Arm:
     """A robot in a physics scene under joint position control, stepping its scene.
 
-    `move_to(angles)` runs a minimum-jerk joint trajectory; `move_line(poses)` follows tool poses through
-    IK waypoints; `grip(opening)` ramps the fingers. Each step sets every drive target and, with gravity
-    compensation, the passive forces. `trace` keeps (time, commanded, measured arm angles) per step.
+    `move_to(angles)` runs a minimum-jerk joint trajectory; `follow(waypoints)` drives through joint
+    waypoints (IK of a tool path: dlrobo_sapien.tabletop); `grip(opening)` ramps the fingers. Each step
+    sets every drive target and, with gravity compensation, the passive forces. `trace` keeps
+    (time, commanded, measured arm angles) per step.
     """
 
     def __init__(self, scene: sapien.Scene, spec: ArmSpec, kinematics: ArmKinematics, *, visual: bool = False,
@@ -279,17 +280,6 @@ class Arm:
             if self.watch is not None and self.watch():
                 return False
         return True
-
-    def line(self, poses: list[np.ndarray], seconds: float) -> list[np.ndarray] | None:
-        """IK of every waypoint of a tool path, each seeded from the one before; None if one fails."""
-        seed, out = self.arm_targets(), []
-        for pose in poses:
-            angles = self.kin.solve(pose, seed, tries=1)
-            if angles is None:
-                return None
-            out.append(angles)
-            seed = angles
-        return out
 
     def follow(self, waypoints: list[np.ndarray], seconds: float) -> bool:
         """Drive the arm through joint waypoints in `seconds`, linearly between them (a Cartesian line)."""

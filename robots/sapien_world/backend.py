@@ -95,10 +95,6 @@ class SapienTabletopBackend(Backend):
         s = self._scene
         return self.world.capture(s["spec"], s["placement"], s["rng"])
 
-    def _servo(self):
-        """A correction the robot makes at the pre-grasp (Baxter's visual servoing); None: none."""
-        return None
-
     def _grasp(self, command: GraspCommand) -> GraspOutcome:
         if self.world is None:
             self._tabletop()
@@ -110,7 +106,7 @@ class SapienTabletopBackend(Backend):
         approach = np.asarray(command.approach, float) / np.linalg.norm(command.approach)
         run = self.world.execute(
             s["spec"], s["placement"], command.pose.position, command.pose.rotation(), approach, widest, closed,
-            servo=self._servo(), snapshots=self.keep_snapshots,
+            snapshots=self.keep_snapshots,
         )
         self.last_run = run
         return GraspOutcome(sent, run.cause == "held", run.cause)

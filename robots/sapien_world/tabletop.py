@@ -206,11 +206,10 @@ class RobotTable:
         return scene, arm, obj
 
     def execute(self, spec: ObjectSpec, placement: Placement, end: np.ndarray, rotation: np.ndarray,
-                approach: np.ndarray, opening_m: float, closed_m: float, *, servo=None,
+                approach: np.ndarray, opening_m: float, closed_m: float, *,
                 snapshots: bool = False) -> GraspRun:  # fmt: skip
         """Sec. 2.8's grasp of the object: `end` is where the fingertips stop, `rotation` the grasp frame (x
-        along the opening axis, z back along the approach). `servo(arm, obj)` may correct the pre-grasp (a
-        3-vector offset, world frame) before the drive forwards."""
+        along the opening axis, z back along the approach)."""
         scene, arm, obj = self.new_trial(spec, placement, opening_m)
         tool_r = rotation @ self.spec.tool_from_grasp
         approach = np.asarray(approach, float) / np.linalg.norm(approach)
@@ -222,52 +221,35 @@ class RobotTable:
 
         end = np.asarray(end, float) - self.tip_reach_m * approach  # the tool frame, not the fingertips
         pre = end - DRIVE_M * approach  # PRE_GRASP_M back from the grasping point, 14 cm from the end
+        top = end + np.array([0.0, 0.0, LIFT_M])
         pre_angles = self.kin.solve(tool(pre), arm.arm_targets(), tries=8)
-        if pre_angles is None:
-            return GraspRun("unreachable", [])
-        forward = _line_ik(self.kin, [tool(pre + DRIVE_M * approach * k / 14) for k in range(1, 15)], pre_angles)
-        lift = None
+        forward = lift = None
+        if pre_angles is not None:
+            forward = _line_ik(self.kin, [tool(pre + (end - pre) * k / 14) for k in range(1, 15)], pre_angles)
         if forward is not None:
-            top = end + np.array([0.0, 0.0, LIFT_M])
             lift = _line_ik(self.kin, [tool(end + (top - end) * k / 15) for k in range(1, 16)], forward[-1])
-        if forward is None or lift is None:
+        if lift is None:
             return GraspRun("unreachable", [])
-        table_links = _table_watch(scene, arm)
         arm.keep_trace = True
-        arm.watch = table_links
-        shots: dict = {}
+        arm.watch = _table_watch(scene, arm)
         start_z = float(obj.get_pose().p[2])
-        try:
-            if not arm.move_to(pre_angles) or not arm.hold(0.3):
-                return GraspRun("collision", arm.trace)
-            error = float(np.linalg.norm(arm.tool_pose()[:3, 3] - pre))
-            if servo is not None:
-                offset = servo(arm, obj, tool(pre))
-                if offset is not None and np.linalg.norm(offset) > 0:
-                    forward = _line_ik(self.kin, [tool(pre + offset + DRIVE_M * approach * k / 14)
-                                                  for k in range(0, 15)], pre_angles)  # fmt: skip
-                    if forward is None:
-                        return GraspRun("unreachable", arm.trace, error)
-                    top = end + offset + np.array([0.0, 0.0, LIFT_M])
-                    lift = _line_ik(self.kin, [tool(end + offset + (top - end - offset) * k / 15)
-                                               for k in range(1, 16)], forward[-1])  # fmt: skip
-                    if lift is None:
-                        return GraspRun("unreachable", arm.trace, error)
-            if not arm.follow(forward, 1.0) or not arm.hold(0.2):
-                return GraspRun("collision", arm.trace, error)
-            arm.watch = None  # from the close on, the fingers may press the object onto the table
-            arm.grip(closed_m, 0.6)
-            arm.hold(0.2)
-            if snapshots:
-                shots["close"] = (np.asarray(arm.robot.get_qpos(), float), obj.get_pose().to_transformation_matrix())
-            arm.follow(lift, 1.2)
-            arm.hold(HOLD_S)
-            if snapshots:
-                shots["lift"] = (np.asarray(arm.robot.get_qpos(), float), obj.get_pose().to_transformation_matrix())
-            held = float(obj.get_pose().p[2]) - start_z > HELD_RISE_M
-            return GraspRun("held" if held else "dropped", arm.trace, error, shots)
-        finally:
-            arm.watch = None
+        if not arm.move_to(pre_angles) or not arm.hold(0.3):
+            return GraspRun("collision", arm.trace)
+        error = float(np.linalg.norm(arm.tool_pose()[:3, 3] - pre))
+        if not arm.follow(forward, 1.0) or not arm.hold(0.2):
+            return GraspRun("collision", arm.trace, error)
+        arm.watch = None  # from the close on, the fingers may press the object onto the table
+        arm.grip(closed_m, 0.6)
+        arm.hold(0.2)
+        shots = {}
+        if snapshots:
+            shots["close"] = (np.asarray(arm.robot.get_qpos(), float), obj.get_pose().to_transformation_matrix())
+        arm.follow(lift, 1.2)
+        arm.hold(HOLD_S)
+        if snapshots:
+            shots["lift"] = (np.asarray(arm.robot.get_qpos(), float), obj.get_pose().to_transformation_matrix())
+        held = float(obj.get_pose().p[2]) - start_z > HELD_RISE_M
+        return GraspRun("held" if held else "dropped", arm.trace, error, shots)
 
 
 def _line_ik(kin: ArmKinematics, poses: list[np.ndarray], seed: np.ndarray) -> list[np.ndarray] | None:
