@@ -1,8 +1,10 @@
-"""The Backend contract: something a task runs on (a simulated robot, a vehicle, a compute target).
+"""The Backend base: something a task runs on (a simulated robot, a vehicle, a compute target).
 
 A backend declares its kind, capabilities and limits as class attributes, readable before anything is
 connected; `connect()` / `close()` (or a `with` block) bracket its use; `act(command)` returns the command
-actually sent after safety clipping. Heavy imports (SAPIEN, pymavlink) belong in `_connect`, never at
+actually sent after safety clipping. What it can do beyond that is one small protocol per capability
+(dlrobo.capabilities), which a backend subclasses next to this base; the hooks below are what those
+protocols' methods call. Heavy imports (SAPIEN, pymavlink) belong in `_connect`, never at
 module import, so that discovery stays fast.
 """
 
@@ -18,17 +20,6 @@ from dlrobo.types import EndEffectorState, GraspCommand, GraspOutcome, RGBDFrame
 if TYPE_CHECKING:  # scipy loads only where spiking networks are used
     from dlrobo.spiking import SpikingNetwork, SpikingRun
 
-#: The capabilities the first-party tasks know. A third-party backend may declare others.
-CAPABILITIES: Mapping[str, str] = MappingProxyType(
-    {
-        "rgbd_camera": "registered colour + depth frames (capture_rgbd)",
-        "parallel_gripper": "executes a GraspCommand with a parallel-jaw gripper (grasp) and reports the outcome",
-        "force_control": "act(EndEffectorWrench) for one control period; end_effector_state(); reset(**scene)",
-        "mavlink_vehicle": "a vehicle reached over MAVLink (position targets, camera frames)",
-        "spiking_compute": "runs spiking networks (integrate-and-fire neurons)",
-    }
-)
-
 
 class Backend:
     """Base class of every backend. Subclasses set the class attributes and override the `_` hooks."""
@@ -41,6 +32,8 @@ class Backend:
     #: Safety limits that `act` clips to (e.g. force_limit_n, gripper_max_opening_m).
     limits: ClassVar[Mapping[str, float]] = MappingProxyType({})
     summary: ClassVar[str] = ""
+    #: What the robot is modelled as, for reports (e.g. "articulated"); empty where it does not say.
+    model: ClassVar[str] = ""
 
     def __init__(self, **options: Any) -> None:
         self.options = options
@@ -81,44 +74,15 @@ class Backend:
         self._send(sent)
         return sent
 
-    def grasp(self, command: GraspCommand) -> GraspOutcome:
-        """Execute a parallel-jaw grasp (needs `parallel_gripper`) and report whether the object is held."""
-        self._require("grasp", "parallel_gripper")
-        return self._grasp(command.clipped(self.limits))
-
     def reset(self, **scene: Any) -> None:
         """Set the robot's world up anew from a task-specific scene description (e.g. the item to cut)."""
         self._require("reset")
         self._reset(**scene)
 
-    def end_effector_state(self) -> EndEffectorState:
-        """Pose, velocity and force at the end effector (needs `force_control`)."""
-        self._require("end_effector_state", "force_control")
-        return self._end_effector_state()
-
-    def capture_rgbd(self) -> RGBDFrame:
-        """One registered colour + depth frame (needs the `rgbd_camera` capability)."""
-        self._require("capture_rgbd", "rgbd_camera")
-        return self._capture_rgbd()
-
-    def capture_image(self) -> Any:
-        """One colour frame (H, W, 3) uint8 from a vehicle's camera (needs `mavlink_vehicle`)."""
-        self._require("capture_image", "mavlink_vehicle")
-        return self._capture_image()
-
-    def vehicle_state(self) -> VehicleState:
-        """The vehicle's newest position and velocity (needs `mavlink_vehicle`)."""
-        self._require("vehicle_state", "mavlink_vehicle")
-        return self._vehicle_state()
-
-    def run_spiking(self, network: SpikingNetwork, axon_rates: Any, ticks: int, **options: Any) -> SpikingRun:
-        """Run a spiking network for `ticks` with rate-coded inputs (needs `spiking_compute`).
-
-        Options: `record` (neuron indices whose potentials and spikes are traced), `count_from` (first
-        tick of the spike-count read-out window).
-        """
-        self._require("run_spiking", "spiking_compute")
-        return self._run_spiking(network, axon_rates, ticks, **options)
+    def experimenter(self) -> Any | None:
+        """The simulator's experimenter (dlrobo.capabilities' roles: placing objects, judging outcomes,
+        ground truth), or None for a real robot, whose experimenter is the person at the keyboard."""
+        return None
 
     def _require(self, what: str, capability: str | None = None) -> None:
         label = self.name or type(self).__name__
@@ -139,6 +103,9 @@ class Backend:
 
     def _grasp(self, command: GraspCommand) -> GraspOutcome:
         raise NotBuiltError(f"backend {self.name or type(self).__name__}: grasp execution is not built yet")
+
+    def _select_gripper(self, setting: str) -> None:
+        raise NotBuiltError(f"backend {self.name or type(self).__name__}: gripper settings are not built yet")
 
     def _reset(self, **scene: Any) -> None:
         raise NotBuiltError(f"backend {self.name or type(self).__name__}: reset is not built")

@@ -6,10 +6,11 @@ that lists the backends which would fit, and nothing has started yet.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from typing import Any
 
 from dlrobo.backend import Backend
+from dlrobo.capabilities import CAPABILITY_PROTOCOLS
 from dlrobo.errors import IncompatibleBackendError, UnknownBackendError
 from dlrobo.plugins import Registry, discover
 
@@ -53,7 +54,42 @@ def resolve_backend(
             f"`{command}` needs {option} with {', '.join(needs)}; {name} ({info.obj.kind}) lacks "
             f"{', '.join(missing)}. {hint}"
         )
+    for capability in needs:
+        lacking = [m for m in protocol_members(CAPABILITY_PROTOCOLS.get(capability)) if not hasattr(info.obj, m)]
+        if lacking:
+            raise IncompatibleBackendError(
+                f"backend {name} declares {capability} but lacks {', '.join(lacking)} "
+                f"(dlrobo.capabilities.{CAPABILITY_PROTOCOLS[capability].__name__})"
+            )
     return info.obj
+
+
+def protocol_members(protocol: type | None) -> list[str]:
+    """The methods and attributes a capability protocol asks for (none for an unknown capability)."""
+    if protocol is None:
+        return []
+    names = set(getattr(protocol, "__annotations__", {}))
+    names |= {k for k, v in vars(protocol).items() if callable(v) and not k.startswith("_")}
+    return sorted(names)
+
+
+def experimenter_for(backend: Backend, role: type, ask: Callable[[str], str] | None = None) -> Any:
+    """Whoever fills the experimenter `role` (a dlrobo.capabilities protocol) for a connected backend: the
+    simulator's experimenter where the backend offers one, else the person at the keyboard (`ask` reads
+    their answers; by default the terminal). A role no person can fill, or no terminal, is a clear error."""
+    from dlrobo.experimenter import person_at_keyboard  # noqa: PLC0415
+
+    offered = backend.experimenter()
+    if offered is not None and isinstance(offered, role):
+        return offered
+    person = person_at_keyboard(role, ask)
+    if person is None:
+        label = backend.name or type(backend).__name__
+        raise IncompatibleBackendError(
+            f"backend {label} has no simulator-side experimenter for {role.__name__}, and a person at the "
+            "keyboard cannot fill that role; use a simulated backend"
+        )
+    return person
 
 
 def open_backend(

@@ -70,12 +70,12 @@ def test_the_simulator_flies_guided_targets_over_mavlink_and_sends_frames(vehicl
     start = vehicle.vehicle_state().position_ned
     assert start[2] < -1.0  # hovering at the scene's camera height
     image = vehicle.capture_image()
-    truth = vehicle.ground_truth()
+    truth = vehicle.experimenter().ground_truth()
     assert image.shape == (240, 320, 3) and image.dtype == np.uint8 and truth.shape == (240, 320)
     assert 0.0 < truth.mean() < 0.5  # the pole is in view, the sky is not an obstacle
     reached = vehicle.fly_to(PositionTarget(start[0] + 1.0, start[1] - 1.0, start[2]))
     assert np.allclose(reached.position_ned[:2], start[:2] + [1.0, -1.0], atol=0.3)
-    assert not vehicle.collided()
+    assert not vehicle.experimenter().collided()
     assert vehicle.param("SIM_SEED") == 3
 
 
@@ -83,9 +83,9 @@ def test_touching_the_ground_latches_a_collision_until_the_reset(vehicle):
     vehicle.reset(seed=3, obstacle_class="poles", speedup=5)
     start = vehicle.vehicle_state().position_ned
     vehicle.fly_to(PositionTarget(start[0], start[1], -0.2))  # 0.2 m up: the 0.5 m vehicle touches the ground
-    assert vehicle.collided()
+    assert vehicle.experimenter().collided()
     vehicle.reset(seed=3, obstacle_class="poles", speedup=5)
-    assert not vehicle.collided()
+    assert not vehicle.experimenter().collided()
 
 
 def test_garbage_on_the_link_is_counted_and_the_flight_goes_on(vehicle):

@@ -328,7 +328,7 @@ def test_the_trial_judge_replays_the_labelling_trials(tiny, tmp_path, monkeypatc
     def no_trial(*args):
         raise AssertionError("a rectangle of this image was executed before")
 
-    monkeypatch.setattr(judge._image[1][0], "trial", no_trial)  # the last image's world
+    monkeypatch.setattr(judge._image[1][0], "grasp", no_trial)  # the last image's rig
     last = index.images[-1]
     assert all(judge.executes(last.number, rect) for rect in cornell.read_rectangles(last.cpos).rectangles)
     (tmp_path / "manifest.json").write_text("{not json")

@@ -41,7 +41,7 @@ def test_two_stage_detector_learns_to_grasp_across_a_bar():
     values, masks, psi, y = [], [], [], []
     for angle in (0, 30, 60, 90, 120, 150):
         rgb, bg, depth = bar_frame(angle)
-        rows = candidates(object_mask(rgb, bg), depth, F, "pr2")
+        rows = candidates(object_mask(rgb, bg), depth, F)
         labels = np.array([label(r, angle) for r in rows])
         pick = np.concatenate([rng.choice(np.flatnonzero(labels == k), 60) for k in (0, 1)])
         v, m, p = featurize(rgb, depth, rows[pick], F)
@@ -61,7 +61,7 @@ def test_two_stage_detector_learns_to_grasp_across_a_bar():
         finetune(net, x, ps, torch.from_numpy(y).float())
         nets.append(net)
     rgb, bg, depth = bar_frame(45)  # an orientation never seen in training
-    rows = candidates(object_mask(rgb, bg), depth, F, "pr2")
+    rows = candidates(object_mask(rgb, bg), depth, F)
     det = detect_two_stage(nets[0], nets[1], scaler, rgb, depth, rows, F)
     along = np.array([np.cos(np.pi / 4), np.sin(np.pi / 4)])
     truths = [
@@ -83,7 +83,7 @@ def test_fast_path_scores_equal_the_per_rectangle_reference():
     rgb = np.clip(rgb.astype(int) + rng.integers(-40, 40, rgb.shape), 0, 255).astype(np.uint8)  # texture
     depth = depth + rng.normal(0, 0.002, depth.shape).astype(np.float32)
     depth[100:110, 150:175] = np.nan  # a hole: masks, psi and normals change near it
-    rows = candidates(object_mask(rgb, bg), depth, F, "pr2")
+    rows = candidates(object_mask(rgb, bg), depth, F)
     x = torch.randn(50, 7 * 24 * 24)
     values = rng.normal(size=(50, 7, 24, 24)).astype(np.float32)
     scaler = InputScaler.fit(values, rng.uniform(size=values.shape) > 0.2)

@@ -87,19 +87,21 @@ def test_wilson_interval():
 
 
 def _marker_grasp(robot):
-    """A frame of the library's first marker (a 2.3 cm thick capsule) and a grasp across it, 40 px open."""
+    """A frame of the library's first marker (a 2.3 cm thick capsule) and a grasp across it, 40 px open;
+    placed by the robot's experimenter."""
     from dlrobo_grasp.search import object_mask
 
-    marker = next(o for o in robot.object_catalogue() if o["name"] == "marker")["object_id"]
-    robot.reset(object_id=None)
+    lab = robot.experimenter()
+    marker = next(o for o in lab.catalogue() if o["name"] == "marker")["object_id"]
+    lab.clear()
     background = robot.capture_rgbd()
-    robot.reset(object_id=marker, yaw=0.3, seed=1)
+    lab.place(marker, 0.0, 0.0, 0.3, seed=1)
     frame = robot.capture_rgbd()
     v, u = np.nonzero(object_mask(frame.rgb, background.rgb, frame.depth).mask)
     _, axes = np.linalg.eigh(np.cov(np.stack([u, v])))
     across = np.arctan2(axes[1, 1], axes[0, 1]) + np.pi / 2  # the mask's long axis, turned a right angle
     rect = GraspRectangle.from_center(u.mean(), v.mean(), across, 40, 20)
-    return marker, grasp_command(rect, frame, table_height(background))
+    return lab, marker, grasp_command(rect, frame, table_height(background))
 
 
 @pytest.mark.sapien
@@ -108,24 +110,27 @@ def test_the_gripper_setting_decides_whether_a_thin_object_is_held():
 
     registry = discover(env={})
     with registry.create(registry.backends["pr2"]) as pr2:
-        _, command = _marker_grasp(pr2)
+        lab, _, command = _marker_grasp(pr2)
         outcome = pr2.grasp(command)
-        assert outcome.held and outcome.cause == "held", outcome.cause  # the PR2's gripper closes fully
+        assert outcome.held and lab.judge(outcome) == "held", outcome.cause  # the PR2's gripper closes fully
     with registry.create(registry.backends["baxter"]) as baxter:
-        marker, command = _marker_grasp(baxter)
-        baxter.reset(object_id=marker, yaw=0.3, seed=1, gripper="wide")
+        lab, marker, command = _marker_grasp(baxter)
+        baxter.select_gripper("wide")
         outcome = baxter.grasp(command)
-        assert not outcome.held and outcome.cause == "dropped"  # the wide setting stops at 4 cm
-        baxter.reset(object_id=marker, yaw=0.3, seed=1, gripper="thin")
+        assert not outcome.held and lab.judge(outcome) == "dropped"  # the wide setting stops at 4 cm
+        baxter.select_gripper("thin")
         outcome = baxter.grasp(command)
         assert outcome.held and outcome.sent.opening_m == pytest.approx(0.04)  # the thin one opens 4 cm
-        baxter.reset(object_id=None)
+        # the experimenter's floating gripper agrees: the thin setting holds the marker, the wide one not
+        assert lab.viable([command], "thin") and not lab.viable([command], "wide")
+        lab.clear()
         assert not baxter.grasp(command).held  # nothing on the table, nothing held
         background = baxter.capture_rgbd()  # the experimenter pre-selects the thin setting for the marker
-        setting = preselect_setting(baxter, marker, background, table_height(background), settings_of(baxter), 0)
+        setting = preselect_setting(baxter, lab, marker, background, table_height(background),
+                                    settings_of(baxter), 0)  # fmt: skip
         assert setting == "thin"
         with pytest.raises(Exception, match="gripper setting"):
-            baxter.reset(object_id=marker, gripper="huge")
+            baxter.select_gripper("huge")
 
 
 @pytest.mark.sapien

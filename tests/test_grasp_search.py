@@ -6,7 +6,7 @@ from shapely.geometry import box as shapely_box
 
 from dlrobo.errors import BadInputError
 from dlrobo_grasp.rectangles import GraspRectangle
-from dlrobo_grasp.search import ANGLES_DEG, GRIPPERS, candidates, object_mask
+from dlrobo_grasp.search import ANGLES_DEG, candidates, object_mask
 
 F = 580.0
 
@@ -54,12 +54,12 @@ def test_without_a_background_the_object_is_what_stands_on_the_table_plane():
         object_mask(np.zeros((480, 640, 3), np.uint8), None, np.full((480, 640), np.nan, np.float32))
 
 
-@pytest.mark.parametrize("gripper", sorted(GRIPPERS))
-def test_candidates_respect_the_gripper_and_cover_the_object(gripper):
+@pytest.mark.parametrize("span", [(0.0, 0.08), (0.04, 0.08), (0.0, 0.04)])  # PR2; Baxter wide, thin
+def test_candidates_respect_the_gripper_and_cover_the_object(span):
     rgb, background, depth = scene()
     obj = object_mask(rgb, background)
-    c = candidates(obj, depth, F, gripper)
-    lo, hi = GRIPPERS[gripper]
+    c = candidates(obj, depth, F, span)
+    lo, hi = span
     opening_m = c[:, 3] * 0.8 / F
     assert np.all((opening_m >= lo - 1e-9) & (opening_m <= hi + 1e-9))
     assert np.all(c[:, 3] >= c[:, 4])
@@ -73,11 +73,11 @@ def test_candidates_respect_the_gripper_and_cover_the_object(gripper):
 
 def test_far_object_admits_no_wide_pr2_grasp_in_pixels():
     rgb, background, depth = scene()
-    near = candidates(object_mask(rgb, background), depth, F, "pr2")
-    far = candidates(object_mask(rgb, background), depth * 3, F, "pr2")
+    near = candidates(object_mask(rgb, background), depth, F)
+    far = candidates(object_mask(rgb, background), depth * 3, F)
     assert far[:, 3].max() < near[:, 3].max()
-    with pytest.raises(BadInputError, match="gripper"):
-        candidates(object_mask(rgb, background), depth, F, "octopus")
+    with pytest.raises(BadInputError, match="gripper span"):
+        candidates(object_mask(rgb, background), depth, F, (0.08, 0.0))
 
 
 def test_the_table_plane_finds_the_shipped_frames_object_without_its_background():

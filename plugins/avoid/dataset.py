@@ -29,7 +29,7 @@ from dlrobo.workers import Pool, map_jobs
 
 FORMAT, VERSION = "dlrobo-avoid-dataset", 1
 CLASSES = ("trees", "buildings", "poles", "fences")
-IMAGE_SIZE = (320, 240)  # width, height of every image `generate` renders (dlrobo_sapien.outdoor's camera)
+IMAGE_SIZE = (320, 240)  # width, height of every image `generate` renders (the outdoor-lab camera)
 THESIS_MIX = {"trees": 63, "buildings": 45, "poles": 10, "fences": 10}  # sec. 4.6.1
 PRESETS = {
     "thesis": {c: 2 * n for c, n in THESIS_MIX.items()},  # twice the thesis's 128 images, same mix
@@ -75,30 +75,39 @@ def split_of(classes: list[str], seed: int) -> list[str]:
     return split
 
 
-_WORLD = None
+LAB = "outdoor-lab"  # the backend that renders the dataset's scenes
+_STATE: dict = {}
+
+
+def _camera():
+    """(the connected outdoor camera, its experimenter), one per worker process."""
+    from dlrobo.capabilities import SceneExperimenter  # noqa: PLC0415
+    from dlrobo.compose import experimenter_for, open_backend  # noqa: PLC0415
+
+    if not _STATE:
+        camera = open_backend(LAB, ("colour_camera",), command="dlrobo avoid dataset generate", option="--lab")
+        camera.connect()
+        _STATE.update(camera=camera, experimenter=experimenter_for(camera, SceneExperimenter))
+    return _STATE["camera"], _STATE["experimenter"]
 
 
 def _render_one(job: tuple[int, str, int, str]) -> dict:
     """Worker: render image `index` of class `cls` from (seed, index) and write its two PNGs."""
-    global _WORLD
     index, cls, seed, out = job
-    from dlrobo_sapien.outdoor import OutdoorWorld, sample_scene  # noqa: PLC0415 - SAPIEN per worker
-
-    if _WORLD is None:
-        _WORLD = OutdoorWorld()
-    spec = sample_scene(np.random.default_rng([seed, index]), cls)
-    frame = _WORLD.render(spec)
+    camera, person = _camera()
+    camera.reset(seed=[seed, index], obstacle_class=cls)
+    rgb, obstacle = camera.capture_image(), person.ground_truth()
     name = f"{index:04d}.png"
-    atomic_write_bytes(Path(out) / "images" / name, encode_png(np.ascontiguousarray(frame.rgb[..., ::-1])))
-    atomic_write_bytes(Path(out) / "labels" / name, encode_png(frame.obstacle.astype(np.uint8) * 255))
+    atomic_write_bytes(Path(out) / "images" / name, encode_png(np.ascontiguousarray(rgb[..., ::-1])))
+    atomic_write_bytes(Path(out) / "labels" / name, encode_png(obstacle.astype(np.uint8) * 255))
+    facts = person.scene_facts()
     return {
         "index": index,
         "class": cls,
         "image": f"images/{name}",
         "label": f"labels/{name}",
-        "obstacle_fraction": round(float(frame.obstacle.mean()), 5),
-        "obstacle_distance_m": round(spec.obstacle_distance_m, 3),
-        **{k: round(float(v), 4) for k, v in spec.meta.items()},
+        "obstacle_fraction": round(float(obstacle.mean()), 5),
+        **{k: round(float(v), 3 if k == "obstacle_distance_m" else 4) for k, v in facts.items()},
     }
 
 

@@ -117,21 +117,29 @@ def waypoints(motion: str, start_ned: np.ndarray) -> list[PositionTarget]:
     return out
 
 
-def fly(vehicle, motion: str) -> bool:
-    """Fly a motion from the current hover; True when nothing was touched."""
+def fly(vehicle, lab, motion: str) -> bool:
+    """Fly a motion from the current hover; True when nothing was touched (the experimenter `lab` says)."""
     start = vehicle.vehicle_state().position_ned
     for target in waypoints(motion, start):
         vehicle.fly_to(target)
-    return not vehicle.collided()
+    return not lab.collided()
 
 
-def _fly_each(vehicle, scene: dict, flown: dict, motions) -> None:
+def flight_experimenter(vehicle):
+    """The simulated vehicle's experimenter (collisions, ground truth); a real vehicle has none: an error."""
+    from dlrobo.capabilities import FlightExperimenter  # noqa: PLC0415
+    from dlrobo.compose import experimenter_for  # noqa: PLC0415
+
+    return experimenter_for(vehicle, FlightExperimenter)
+
+
+def _fly_each(vehicle, lab, scene: dict, flown: dict, motions) -> None:
     """Fill in `flown` (motion -> flown without touching anything; holding is no success) for motions not
     flown yet, each from the same hover after a reset."""
     for motion in motions:
         if motion not in flown:
             vehicle.reset(**scene)
-            flown[motion] = fly(vehicle, motion)
+            flown[motion] = fly(vehicle, lab, motion)
 
 
 def trials(
@@ -145,6 +153,7 @@ def trials(
     log: Callable[[str], None] = print,
 ) -> dict:
     camera = CameraModel(**vehicle.camera_model)
+    lab = flight_experimenter(vehicle)
     rows, examples = [], {}
     masks = {m: motion_mask(camera, m) for m in MOTIONS}
     for cls in classes:
@@ -154,7 +163,7 @@ def trials(
             for draw in range(6):
                 trial_seed = seed * 1000 + k + 100 * draw
                 vehicle.reset(seed=trial_seed, obstacle_class=cls, speedup=speedup)
-                truth = vehicle.ground_truth()
+                truth = lab.ground_truth()
                 ideal, true_safe = choose(truth, masks, order, threshold)
                 if ideal is not None:
                     break
@@ -165,9 +174,9 @@ def trials(
             labels = detect(image, cls)
             t2 = time.perf_counter()
             chosen, safe = choose(labels, masks, order, threshold)
-            flown = {None: False, **({chosen: fly(vehicle, chosen)} if chosen is not None else {})}
+            flown = {None: False, **({chosen: fly(vehicle, lab, chosen)} if chosen is not None else {})}
             scene = {"seed": trial_seed, "obstacle_class": cls, "speedup": speedup}
-            _fly_each(vehicle, scene, flown, (ideal, order[0]))  # the ground truth's choice; blind: the first
+            _fly_each(vehicle, lab, scene, flown, (ideal, order[0]))  # the ground truth's choice; blind: the first
             overall, library, blind = flown[chosen], flown[ideal], flown[order[0]]
             r = {"seed": trial_seed, "chosen": chosen, "ideal": ideal, "safe": safe, "true_safe": true_safe,
                  "classification": safe == true_safe, "motion": chosen == ideal, "overall": overall,
@@ -206,6 +215,7 @@ def series(vehicle, detect, runs: int, seed: int, threshold: int, speedup: float
     the first motion safe under both (forwards, diagonal-left, diagonal-right, upwards), flown, the heading
     kept north; success when the vehicle is 25 m on without touching anything, within 6 motions."""
     camera = CameraModel(**vehicle.camera_model)
+    lab = flight_experimenter(vehicle)
     masks = {m: motion_mask(camera, m) for m in MOTIONS}
     results, example = [], None
     for k in range(runs):
@@ -226,7 +236,7 @@ def series(vehicle, detect, runs: int, seed: int, threshold: int, speedup: float
                 break
             for target in waypoints(chosen, vehicle.vehicle_state().position_ned):
                 path.append(vehicle.fly_to(target).position_ned.tolist())
-            if vehicle.collided():
+            if lab.collided():
                 outcome = "collided"
                 break
             if path[-1][0] - start[0] >= COURSE_M:

@@ -170,12 +170,12 @@ def collect(
     out = output_directory(out, FORMAT)
     mfile = str(materials_file) if materials_file is not None else None
     backend = _backend(robot, mfile)
-    library = getattr(backend, "library", None)  # (materials, knives) of a cutting backend
-    if library is None:
-        raise BadInputError(f"backend {robot} publishes no material library (its `library`), so it cannot cut")
-    materials, knives = library
+    from dlrobo_cut.commands import station_experimenter  # noqa: PLC0415
+
+    lab = station_experimenter(backend)
+    materials, knives = lab.materials(), lab.knives()
     if knife not in knives:
-        raise BadInputError(f"unknown knife {knife!r}; known: {', '.join(sorted(knives))}")
+        raise BadInputError(f"unknown knife {knife!r}; known: {', '.join(knives)}")
     specs = plan(total, seed, sorted(subset or materials), knife)
     manifest_path = out / "manifest.json"
     previous = json.loads(manifest_path.read_text()) if manifest_path.exists() else {}

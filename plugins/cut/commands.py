@@ -175,9 +175,16 @@ def _cutting_backend(robot: str, materials: Path | None):
     backend = open_backend(robot, ("force_control",), command="dlrobo cut run",
                            materials_file=str(materials) if materials else None)  # fmt: skip
     backend.connect()
-    if getattr(backend, "library", None) is None:
-        raise BadInputError(f"backend {robot} publishes no material library (its `library`), so it cannot cut")
+    station_experimenter(backend)  # a station without one cannot say what it can cut: a clear error now
     return backend
+
+
+def station_experimenter(backend):
+    """The simulator's experimenter of a cutting station: its materials and knives, how deep the item is cut."""
+    from dlrobo.capabilities import CuttingExperimenter  # noqa: PLC0415
+    from dlrobo.compose import experimenter_for  # noqa: PLC0415
+
+    return experimenter_for(backend, CuttingExperimenter)
 
 
 def run(robot: str, material: str, knife: str, temperature: float | None, controller: str, model: Path,
@@ -254,7 +261,7 @@ def rates(robot: str, model: Path, materials: list[str] | None, trials: int, see
     load_model(model)
     backend = _cutting_backend(robot, None)
     try:
-        known = backend.library[0]
+        known = station_experimenter(backend).materials()
         chosen = tuple(materials or experiment.MATERIALS)
         unknown = [m for m in chosen if m not in known]
         if unknown:

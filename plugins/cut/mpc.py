@@ -40,6 +40,7 @@ from typing import Any
 
 import numpy as np
 
+from dlrobo.capabilities import CuttingExperimenter
 from dlrobo.types import EndEffectorWrench
 from dlrobo_cut.collect import BOARD_REACHED_M, RATE_HZ
 from dlrobo_cut.controllers import FIXED, StiffnessController, StiffnessParams, y_hold
@@ -360,7 +361,8 @@ class ControlLoop:
 
     def _run(self, name: str, material: str, command, publish, realtime: bool = False) -> CutResult:
         backend = self.backend
-        progress = getattr(backend, "cut_progress", None)  # a simulator reports how deep the item is cut
+        lab = backend.experimenter()  # a simulator's experimenter says how deep the item is cut
+        progress = lab.cut_progress if isinstance(lab, CuttingExperimenter) else None
         state = backend.end_effector_state()
         z0 = float(state.pose.position[2])
         severed = False

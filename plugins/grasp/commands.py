@@ -234,7 +234,7 @@ def bench(model: Path, json_out: Path | None, repeats: int, reference_repeats: i
     background = read_colour(SAMPLE / "sample_background.png", "background image")
 
     def search():
-        return candidates(object_mask(rgb, background, depth), depth, FOCAL_PX, "pr2")
+        return candidates(object_mask(rgb, background, depth), depth, FOCAL_PX)
 
     def two_stage():
         return detect_two_stage(pair.small, pair.large, pair.scaler, rgb, depth, search(), FOCAL_PX)
@@ -327,8 +327,9 @@ def run_robot(robot, robot_name: str, model: Path, trials: int, objects: int, se
     done, frames = run_trials(robot, pair, robot_name, trials, objects, seed, log=console.print, keep_frames=6,
                               approach=approach)  # fmt: skip
     shown = model.resolve().relative_to(Path.cwd()) if model.resolve().is_relative_to(Path.cwd()) else model
-    result = {**summary(done, robot_name), "seed": seed, "objects": objects, "model": str(shown),
-              "approach": approach, "seconds": time.perf_counter() - start, "command": command_line()}  # fmt: skip
+    result = {**summary(done, robot_name, robot.model or "unspecified"), "seed": seed, "objects": objects,
+              "model": str(shown), "approach": approach, "seconds": time.perf_counter() - start,
+              "command": command_line()}  # fmt: skip
     if json_out:
         atomic_write_json(json_out, result)
     if results:

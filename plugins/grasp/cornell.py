@@ -69,7 +69,7 @@ def read_rectangles(path: str | Path) -> Rectangles:
 
 
 def write_rectangles(path: str | Path, rectangles: list[GraspRectangle]) -> Path:
-    text = "".join(f"{x:.2f} {y:.2f}\n" for r in rectangles for x, y in r.corners)
+    text = "".join(f"{x:.4f} {y:.4f}\n" for r in rectangles for x, y in r.corners)  # replays within 1e-4 px
     return atomic_write_bytes(path, text.encode())
 
 
@@ -107,6 +107,15 @@ def read_pcd(path: str | Path, width: int = WIDTH, height: int = HEIGHT) -> np.n
     rows, cols = np.divmod(index[ok], width)
     points[rows, cols] = xyz[ok]
     return points
+
+
+def camera_points(depth: np.ndarray, intrinsics) -> np.ndarray:
+    """(H, W, 3) camera-frame points (x right, y down, z forward; metres), NaN where depth is missing."""
+    h, w = depth.shape
+    vv, uu = np.mgrid[0:h, 0:w]
+    x = (uu + 0.5 - intrinsics.cx) * depth / intrinsics.fx
+    y = (vv + 0.5 - intrinsics.cy) * depth / intrinsics.fy
+    return np.stack([x, y, depth], axis=-1).astype(np.float32)
 
 
 def write_pcd(path: str | Path, points_m: np.ndarray) -> Path:

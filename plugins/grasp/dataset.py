@@ -26,24 +26,44 @@ from dlrobo.errors import BadInputError
 from dlrobo.files import atomic_write_bytes, atomic_write_json, output_directory
 from dlrobo.frames import encode_png
 from dlrobo.records import RecordLog
+from dlrobo.types import GraspCommand, Pose, RGBDFrame
 from dlrobo.workers import Pool, map_jobs
 from dlrobo_grasp import cornell
 from dlrobo_grasp.rectangles import GraspRectangle
 from dlrobo_grasp.robot import top_down_grasp
 
-FORMAT, VERSION = "dlrobo-grasp-dataset", 4  # 4: spread trials, every success kept
+FORMAT, VERSION = "dlrobo-grasp-dataset", 5  # 4: spread trials, every success kept; 5: rendered by the lab backend
 PRESETS = {"cornell": 1000, "medium": 500, "small": 200, "tiny": 3}
 VIEWPOINTS = ("fixed", "varied")
 MAX_TRIALS, MIN_NEGATIVES = 192, 12
+LAB = "tabletop-lab"  # the backend that renders and labels the dataset
+DATASET_CAMERA_EYE = (-0.28, 0.0, 0.52)  # the fixed viewpoint, table frame: 0.59 m away, 62 deg down
 _STATE: dict = {}
 
 
-def _grasp_of(row: np.ndarray, depth: np.ndarray, intrinsics, camera_pose):
-    """The top-down grasp a rectangle stands for (`dlrobo_grasp.robot.top_down_grasp`, table at z = 0)."""
-    from dlrobo_sapien.grasping import Grasp, pixel_to_world  # noqa: PLC0415
+def _grasp_of(row: np.ndarray, depth: np.ndarray, frame: RGBDFrame) -> GraspCommand | None:
+    """The top-down grasp a rectangle stands for (`dlrobo_grasp.robot.top_down_grasp`, table at z = 0), the
+    jaws opened to the rectangle's opening, as a GraspCommand in the rig's table frame."""
+    grasp = top_down_grasp(row, depth, frame.to_world)
+    if grasp is None:
+        return None
+    x, y, z, yaw, opening = grasp
+    return GraspCommand(Pose.from_yaw([x, y, z], yaw), np.array([0.0, 0.0, -1.0]), opening)
 
-    grasp = top_down_grasp(row, depth, lambda u, v, z: pixel_to_world(u, v, z, intrinsics, camera_pose))
-    return None if grasp is None else Grasp(*grasp)
+
+def lab(name: str = LAB, objects: str | None = None):
+    """(the connected labelling rig, its experimenter), one per process: the `tabletop-lab` backend by default,
+    with the procedural library or the meshes of the directory `objects`."""
+    from dlrobo.capabilities import DatasetExperimenter  # noqa: PLC0415
+    from dlrobo.compose import experimenter_for, open_backend  # noqa: PLC0415
+
+    if _STATE.get("key") != (name, objects):
+        shelf = {"objects": objects} if objects else {}
+        rig = open_backend(name, ("rgbd_camera", "parallel_gripper"), command="dlrobo grasp dataset generate",
+                           option="--lab", **shelf)  # fmt: skip
+        rig.connect()
+        _STATE.update(key=(name, objects), rig=rig, experimenter=experimenter_for(rig, DatasetExperimenter))
+    return _STATE["rig"], _STATE["experimenter"]
 
 
 def trial_order(rows: np.ndarray, mask: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -86,26 +106,26 @@ def viewpoint(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     return target + distance * ahead, target
 
 
-def _scene(index: int, seed: int, viewpoints: str = "fixed"):
-    """(world, object, placement, frame, noisy depth, rng) of image `index`: the recipe of the module
-    docstring, shared by the generation and by `TrialJudge`. `viewpoints`: "fixed" (the dataset camera)
-    or "varied" (`viewpoint`, drawn after the object and its placement)."""
-    from dlrobo_sapien.grasping import DATASET_CAMERA_EYE, GraspWorld, Placement  # noqa: PLC0415
-    from dlrobo_sapien.objects import library  # noqa: PLC0415
-
+def _scene(index: int, seed: int, viewpoints: str = "fixed", background: bool = False, objects: str | None = None):
+    """(rig, experimenter, object, frame, exact depth, rng, background frame or None) of image `index`: the
+    recipe of the module docstring, shared by the generation and by `TrialJudge`. `viewpoints`: "fixed"
+    (the dataset camera) or "varied" (`viewpoint`, drawn after the object and its placement)."""
     if viewpoints not in VIEWPOINTS:
         raise BadInputError(f"viewpoints must be one of {', '.join(VIEWPOINTS)}, got {viewpoints!r}")
-    if "world" not in _STATE:
-        _STATE["world"], _STATE["library"] = GraspWorld(), library(0)
-    world, lib = _STATE["world"], _STATE["library"]
+    rig, person = lab(objects=objects)
     rng = np.random.default_rng([seed, index])
-    spec = lib[int(rng.integers(len(lib)))]
-    placement = Placement(
-        float(rng.uniform(-0.05, 0.05)), float(rng.uniform(-0.05, 0.05)), float(rng.uniform(0, 2 * np.pi))
-    )
-    world.look(*(viewpoint(rng) if viewpoints == "varied" else (DATASET_CAMERA_EYE, (0.0, 0.0, 0.0))))
-    frame, noisy = world.render(spec, placement, rng)
-    return world, spec, placement, frame, noisy, rng
+    catalogue = person.catalogue()
+    obj = catalogue[int(rng.integers(len(catalogue)))]
+    x, y, yaw = rng.uniform(-0.05, 0.05), rng.uniform(-0.05, 0.05), rng.uniform(0, 2 * np.pi)
+    person.look(*(viewpoint(rng) if viewpoints == "varied" else (DATASET_CAMERA_EYE, (0.0, 0.0, 0.0))))
+    noise = int(rng.integers(2**31))
+    bare = None
+    if background:
+        person.clear(seed=noise + 1)
+        bare = rig.capture_rgbd()
+    person.place(obj["object_id"], float(x), float(y), float(yaw), seed=noise)
+    frame = rig.capture_rgbd()
+    return rig, person, obj, frame, person.exact_depth(), rng, bare
 
 
 class TrialJudge:
@@ -113,8 +133,8 @@ class TrialJudge:
     grasp trial that labelled it, on the very scene of the image (the simulated counterpart of the
     thesis's robot experiments, sec. 2.8). `for_data` gives None for any other directory (real Cornell)."""
 
-    def __init__(self, seed: int, viewpoints: str = "fixed") -> None:
-        self.seed, self.viewpoints = seed, viewpoints
+    def __init__(self, seed: int, viewpoints: str = "fixed", objects: str | None = None) -> None:
+        self.seed, self.viewpoints, self.objects = seed, viewpoints, objects
         self._image: tuple[int, tuple] | None = None
         self._outcomes: dict[tuple, bool] = {}  # the current image's executed rectangles (trials are deterministic)
 
@@ -126,49 +146,46 @@ class TrialJudge:
             return None
         if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
             return None
-        return cls(int(manifest.get("seed", 0)), str(manifest.get("viewpoints", "fixed")))
+        return cls(int(manifest.get("seed", 0)), str(manifest.get("viewpoints", "fixed")), manifest.get("objects"))
 
     def executes(self, index: int, rect: GraspRectangle) -> bool:
         """Whether the gripper, sent to `rect` in image `index`, lifts the object and holds it."""
         if self._image is None or self._image[0] != index:
-            self._image, self._outcomes = (index, _scene(index, self.seed, self.viewpoints)), {}
-        world, spec, placement, frame, _, _ = self._image[1]
+            self._image, self._outcomes = (index, _scene(index, self.seed, self.viewpoints, objects=self.objects)), {}
+        rig, person, _, frame, exact, _, _ = self._image[1]
         cx, cy = rect.center
         row = (cx, cy, rect.angle, rect.opening, rect.jaw)
         if row not in self._outcomes:  # rows of Table 2.3 often detect the same rectangle
-            grasp = _grasp_of(np.array(row), frame.depth, frame.intrinsics, frame.camera_pose)
-            self._outcomes[row] = grasp is not None and world.trial(spec, placement, grasp)
+            command = _grasp_of(np.array(row), exact, frame)
+            self._outcomes[row] = command is not None and person.judge(rig.grasp(command)) == "held"
         return self._outcomes[row]
 
 
-def _render_one(job: tuple[int, int, str, str]) -> dict:
-    index, seed, out, viewpoints = job
+def _render_one(job: tuple[int, int, str, str, str | None]) -> dict:
+    index, seed, out, viewpoints, objects = job
     from dlrobo_grasp.search import candidates, object_mask  # noqa: PLC0415
-    from dlrobo_sapien.grasping import camera_points  # noqa: PLC0415
 
-    world, spec, placement, frame, noisy, rng = _scene(index, seed, viewpoints)
-    background, _ = world.render(None, placement, rng)
-    record = {"index": index, "object_id": spec.object_id, "category": spec.category, "name": spec.name,
+    rig, person, obj, frame, exact, rng, background = _scene(index, seed, viewpoints, background=True, objects=objects)
+    record = {"index": index, "object_id": obj["object_id"], "category": obj["category"], "name": obj["name"],
               "viewpoints": viewpoints, "version": VERSION}  # fmt: skip
     try:
-        obj = object_mask(frame.rgb, background.rgb)
-        rows = candidates(obj, frame.depth, frame.intrinsics.fx, "pr2")
+        found = object_mask(frame.rgb, background.rgb)
+        rows = candidates(found, exact, frame.intrinsics.fx)
     except BadInputError as exc:
         return {**record, "skipped": str(exc)}
     positives, negatives = [], []
-    order = trial_order(rows, obj.mask, rng)
+    order = trial_order(rows, found.mask, rng)
     for k in order:
-        grasp = _grasp_of(rows[k], frame.depth, frame.intrinsics, frame.camera_pose)
-        if grasp is not None:
-            (positives if world.trial(spec, placement, grasp) else negatives).append(
-                GraspRectangle.from_center(*rows[k])
-            )
+        command = _grasp_of(rows[k], exact, frame)
+        if command is not None:
+            held = person.judge(rig.grasp(command)) == "held"
+            (positives if held else negatives).append(GraspRectangle.from_center(*rows[k]))
     negatives = negatives[: max(MIN_NEGATIVES, len(positives))]
     if not positives:
         return {**record, "skipped": "no grasp trial succeeded"}
     root, n = Path(out), f"{index:04d}"
     atomic_write_bytes(root / f"pcdb_{n}.png", encode_png(np.ascontiguousarray(background.rgb[..., ::-1])))
-    cornell.write_pcd(root / f"pcd{n}.txt", camera_points(noisy, frame.intrinsics))
+    cornell.write_pcd(root / f"pcd{n}.txt", cornell.camera_points(frame.depth, frame.intrinsics))
     cornell.write_rectangles(root / f"pcd{n}cpos.txt", positives)
     cornell.write_rectangles(root / f"pcd{n}cneg.txt", negatives)
     atomic_write_bytes(
@@ -184,14 +201,21 @@ def generate(
     workers: int | Pool = 1,
     progress: Callable[[int, int], None] | None = None,
     viewpoints: str = "fixed",
+    objects: Path | None = None,
 ) -> dict:
+    """Render and label the dataset into `out` (resuming what is there); returns the manifest. `objects`: a
+    directory of meshes to draw the objects from instead of the procedural library."""
     if preset not in PRESETS:
         raise BadInputError(f"unknown preset {preset!r}; choose from {', '.join(PRESETS)}")
     if viewpoints not in VIEWPOINTS:
         raise BadInputError(f"viewpoints must be one of {', '.join(VIEWPOINTS)}, got {viewpoints!r}")
+    shelf = None
+    if objects is not None:
+        shelf = str(Path(objects).resolve())
+        lab(objects=shelf)  # every mesh read and decomposed (cached) before any image: a bad one is an error now
     out = output_directory(out, FORMAT)
     total = PRESETS[preset]
-    with RecordLog(out / "records.jsonl", {"seed": seed}) as log:
+    with RecordLog(out / "records.jsonl", {"seed": seed, **({"objects": shelf} if shelf else {})}) as log:
         done = log.load(lambda r: "skipped" in r or (out / f"pcd{int(r['index']):04d}r.png").exists())
         other = {r.get("viewpoints", "fixed") for r in done.values()} - {viewpoints}
         if other:
@@ -202,7 +226,7 @@ def generate(
                                 "generate into a new directory")  # fmt: skip
         if progress:
             progress(len(done), total)
-        jobs = [(i, seed, str(out), viewpoints) for i in range(total) if i not in done]
+        jobs = [(i, seed, str(out), viewpoints, shelf) for i in range(total) if i not in done]
         for rec in map_jobs(_render_one, jobs, workers):
             log.append(rec)
             done[rec["index"]] = rec
@@ -220,6 +244,7 @@ def generate(
         "preset": preset,
         "viewpoints": viewpoints,
         "seed": seed,
+        "objects": shelf,
         "images": kept,
         "skipped": [done[i] for i in range(total) if "skipped" in done[i]],
         "positives": sum(r["positives"] for r in kept),

@@ -23,6 +23,9 @@ class Gripper(StrEnum):
     baxter_thin = "baxter-thin"
 
 
+OBJECTS_HELP = (
+    "A directory of meshes (OBJ, STL, PLY, GLB; metres; one object a file) instead of the procedural library."
+)
 SHIPPED_DETECTOR = Path(__file__).resolve().parent / "models" / "detector.safetensors"
 
 
@@ -67,6 +70,7 @@ class GraspTask(Task):
             seed: Annotated[int, typer.Option(help="Random seed; the same seed gives the same data.")] = 0,
             workers: Annotated[int, typer.Option(help="Rendering processes.")] = 1,
             ray: Annotated[str | None, typer.Option(help=RAY_HELP)] = None,
+            objects: Annotated[Path | None, typer.Option(help=OBJECTS_HELP)] = None,
         ) -> None:
             """Render objects in SAPIEN and label rectangles by simulated grasp trials (Cornell format)."""
             from rich.console import Console  # noqa: PLC0415
@@ -83,6 +87,7 @@ class GraspTask(Task):
                     Pool(workers, ray),
                     lambda done, total: update("render and grasp", done / total),
                     viewpoints.value,
+                    objects,
                 )
             console.print(
                 f"wrote {len(manifest['images'])} images to {out} ({manifest['positives']} positive and "
@@ -175,7 +180,8 @@ class GraspTask(Task):
             ctx: typer.Context,
             robot: Annotated[str, typer.Option(help="Backend that senses and grasps (pr2, baxter).")] = "pr2",
             trials: Annotated[int, typer.Option(help="Grasp trials (the thesis ran 100 per robot).")] = 100,
-            objects: Annotated[int, typer.Option(help="Distinct objects, placed in turn (the thesis: 30).")] = 30,
+            distinct: Annotated[int, typer.Option(help="Distinct objects, placed in turn (the thesis: 30).")] = 30,
+            objects: Annotated[Path | None, typer.Option(help=OBJECTS_HELP)] = None,
             seed: Annotated[int, typer.Option(help="Seed of the objects, placements and sensor noise.")] = 0,
             model: Annotated[Path | None, typer.Option(help="Detector pair (default: the one shipped).")] = None,
             approach: Annotated[
@@ -189,8 +195,11 @@ class GraspTask(Task):
             """Detect and execute grasps with a simulated robot (sec. 2.8's protocol)."""
             from dlrobo_grasp.commands import run_robot  # noqa: PLC0415
 
-            backend = open_backend(robot, self.needs["robot"], command="dlrobo grasp run", registry=registry_of(ctx))
+            shelf = {"objects": str(objects)} if objects is not None else {}
+            backend = open_backend(robot, self.needs["robot"], command="dlrobo grasp run", registry=registry_of(ctx),
+                                   **shelf)  # fmt: skip
             with backend:
-                run_robot(backend, robot, model or SHIPPED_DETECTOR, trials, objects, seed, json_out, results, approach)
+                run_robot(backend, robot, model or SHIPPED_DETECTOR, trials, distinct, seed, json_out, results,
+                          approach)  # fmt: skip
 
         return app

@@ -21,7 +21,8 @@ procedural library than the training data, so they are new to the detector, as t
 As in the thesis, a trial counts only placements with at least one viable grasp ("objects were always
 placed in configurations in which at least one viable grasp was visible and accessible"): before the
 detector runs, the experimenter tries up to VIABILITY_GRASPS candidate grasps by hand (the order the
-dataset's labeller uses, mostly rectangles that look like grasps) and stops at the first that holds; a
+dataset's labeller uses, mostly rectangles that look like grasps; in simulation with the labeller's
+floating gripper, dlrobo_sapien.backend.TableExperimenter) and stops at the first that holds; a
 placement without one is drawn again, up to PLACEMENT_TRIES times, and a trial without any viable
 placement is counted as not graspable and left out of the success rate (the thesis left out 5 of its 35
 objects so).
@@ -195,23 +196,27 @@ class Trial:
 
 
 def run_trials(robot, pair, robot_name: str, trials: int, objects: int, seed: int,
-               log: Callable[[str], None] = print, keep_frames: int = 0,
-               approach: str = "top-down") -> tuple[list[Trial], list]:  # fmt: skip
-    """Run `trials` grasp trials over `objects` objects on a connected robot backend; returns the trials and
-    up to `keep_frames` (frame, trial) pairs for pictures. `approach` is how the detected grasps are
-    executed (`grasp_command`); the experimenter's hand-chosen grasps are top-down whatever it is, so the
-    placements are the same for both."""
+               log: Callable[[str], None] = print, keep_frames: int = 0, approach: str = "top-down",
+               experimenter=None) -> tuple[list[Trial], list]:  # fmt: skip
+    """Run `trials` grasp trials over `objects` objects on a connected robot (an RGBDCamera and Grasper);
+    returns the trials and up to `keep_frames` (frame, trial) pairs for pictures. The experimenter (the
+    simulator's, else the person at the keyboard: `dlrobo.compose.experimenter_for`) places the objects and
+    judges the outcomes. `approach` is how the detected grasps are executed (`grasp_command`); the
+    experimenter's hand-chosen grasps are top-down whatever it is, so the placements are the same for both."""
+    from dlrobo.capabilities import TabletopExperimenter  # noqa: PLC0415
+    from dlrobo.compose import experimenter_for  # noqa: PLC0415
     from dlrobo_grasp.detector import detect_two_stage  # noqa: PLC0415
 
     if trials < 1 or objects < 1:
-        raise BadInputError("--trials and --objects must be at least 1")
+        raise BadInputError("--trials and --distinct must be at least 1")
     if approach not in APPROACHES:
         raise BadInputError(f"--approach must be one of {', '.join(APPROACHES)}, got {approach!r}")
+    lab = experimenter or experimenter_for(robot, TabletopExperimenter)
     rng = np.random.default_rng([seed, 28])
     settings = settings_of(robot)
-    catalogue = robot.object_catalogue()
+    catalogue = lab.catalogue()
     chosen = [catalogue[int(k)] for k in rng.choice(len(catalogue), size=min(objects, len(catalogue)), replace=False)]
-    robot.reset(object_id=None, seed=seed)
+    lab.clear()
     background = robot.capture_rgbd()
     table_z = table_height(background)
     done: list[Trial] = []
@@ -221,19 +226,19 @@ def run_trials(robot, pair, robot_name: str, trials: int, objects: int, seed: in
         obj = chosen[number % len(chosen)]
         record = {"number": number, "object_id": obj["object_id"], "category": obj["category"], "name": obj["name"]}
         if obj["object_id"] not in preselected:
-            preselected[obj["object_id"]] = preselect_setting(robot, obj["object_id"], background, table_z,
+            preselected[obj["object_id"]] = preselect_setting(robot, lab, obj["object_id"], background, table_z,
                                                               settings, seed)  # fmt: skip
         setting = preselected[obj["object_id"]]
-        seen = 0  # placements where the object was segmented and some candidate fits a gripper setting
+        seen = 0  # placements where the object was segmented and some candidate fits the gripper setting
         for attempt in range(PLACEMENT_TRIES):
             x, y = rng.uniform(-SQUARE_M / 2, SQUARE_M / 2, 2)
             yaw, noise = float(rng.uniform(0, 2 * np.pi)), (seed * 100_003 + number) * 8 + attempt
-            scene = {"object_id": obj["object_id"], "x": float(x), "y": float(y), "yaw": yaw, "seed": noise}
-            robot.reset(**scene)
+            lab.place(obj["object_id"], float(x), float(y), yaw, noise)
             frame = robot.capture_rgbd()
             mask, searched = _candidates(frame, background, {setting: settings[setting]})
             seen += bool(searched)
-            if _viable(robot, frame, mask, searched, settings, table_z, scene, rng):
+            if searched and lab.viable(_hand_chosen(frame, mask, settings[setting], searched[setting], table_z, rng),
+                                       setting):  # fmt: skip
                 break
         else:
             trial = Trial(**record, setting="", probability=0.0, held=False, rectangle=None, note="not graspable",
@@ -249,8 +254,7 @@ def run_trials(robot, pair, robot_name: str, trials: int, objects: int, seed: in
             continue
         rows = searched[setting]  # a viable placement has candidates
         det = detect_two_stage(pair.small, pair.large, pair.scaler, frame.rgb, frame.depth, rows, frame.intrinsics.fx)
-        if len(settings) > 1:
-            robot.reset(**scene, gripper=setting)
+        robot.select_gripper(setting)
         rect, outcome_held, note, cause = det.rectangle, False, "", "no detection"
         # the large network's ranking: an unreachable rectangle falls through to the next-ranked one
         ranked = det.reranked[np.argsort(-det.second_pass)] if det.second_pass is not None else [None]
@@ -260,8 +264,8 @@ def run_trials(robot, pair, robot_name: str, trials: int, objects: int, seed: in
             if command is None:
                 note, cause = "no depth at the detected grasp", "no detection"
                 continue
-            outcome = robot.grasp(command)
-            outcome_held, cause = outcome.held, outcome.cause or ("held" if outcome.held else "dropped")
+            cause = lab.judge(robot.grasp(command))
+            outcome_held = cause == "held"
             note = f"rank {k + 1}" if k else ""
             if cause != "unreachable":
                 break
@@ -278,29 +282,22 @@ def run_trials(robot, pair, robot_name: str, trials: int, objects: int, seed: in
 
 def settings_of(robot) -> dict[str, tuple[float, float]]:
     """The robot's gripper settings, name -> (smallest, largest) opening in metres: the search space each
-    constrains the detector to (Fig. 2.10). From the backend, never from its name."""
-    declared = getattr(robot, "gripper_settings", None)
-    if not declared:  # a backend without settings: one, its gripper's full opening down to closed
-        declared = {"default": (robot.limits.get("gripper_max_opening_m", 0.08), 0.0)}
-    return {name: (float(closed), float(widest)) for name, (widest, closed) in declared.items()}
+    constrains the detector to (Fig. 2.10). From the backend (a Grasper), never from its name."""
+    return {name: (float(closed), float(widest)) for name, (widest, closed) in robot.gripper_settings.items()}
 
 
-def preselect_setting(robot, object_id: int, background: RGBDFrame, table_z: float,
+def preselect_setting(robot, lab, object_id: int, background: RGBDFrame, table_z: float,
                       settings: dict[str, tuple[float, float]], seed: int) -> str:  # fmt: skip
-    """The gripper setting the experimenter pre-selects for an object (sec. 2.8, Baxter): with the object at
-    the square's centre, the setting under which more of VIABILITY_GRASPS hand-chosen grasps hold (a tie: the
-    first setting)."""
+    """The gripper setting the experimenter pre-selects for an object (sec. 2.8, Baxter), with the object at
+    the square's centre and up to VIABILITY_GRASPS hand-chosen grasps per setting to judge by."""
     if len(settings) == 1:
         return next(iter(settings))
-    scene = {"object_id": object_id, "x": 0.0, "y": 0.0, "yaw": 0.0, "seed": seed}
-    robot.reset(**scene)
+    lab.place(object_id, 0.0, 0.0, 0.0, seed)
     frame = robot.capture_rgbd()
     mask, searched = _candidates(frame, background, settings)
-    holds = {}
-    for setting, rows in searched.items():
-        rng = np.random.default_rng([seed, 29, object_id])
-        holds[setting] = sum(_hand_chosen(robot, frame, mask, setting, settings[setting], rows, table_z, scene, rng))
-    return max(settings, key=lambda s: holds.get(s, -1))
+    rng = np.random.default_rng([seed, 29, object_id])
+    tries = {s: _hand_chosen(frame, mask, settings[s], rows, table_z, rng) for s, rows in searched.items()}
+    return lab.setting_for(object_id, tries) if tries else next(iter(settings))
 
 
 def _candidates(frame: RGBDFrame, background: RGBDFrame,
@@ -322,24 +319,16 @@ def _candidates(frame: RGBDFrame, background: RGBDFrame,
     return obj.mask, found
 
 
-def _hand_chosen(robot, frame: RGBDFrame, mask, setting: str, span: tuple[float, float], rows: np.ndarray,
-                 table_z: float, scene: dict, rng: np.random.Generator):  # fmt: skip
-    """Whether each of up to VIABILITY_GRASPS hand-chosen grasps of one gripper setting holds (lazily, each a
-    fresh try of the same scene)."""
+def _hand_chosen(frame: RGBDFrame, mask, span: tuple[float, float], rows: np.ndarray, table_z: float,
+                 rng: np.random.Generator):  # fmt: skip
+    """Up to VIABILITY_GRASPS hand-chosen top-down grasps (GraspCommands, lazily) of one gripper setting:
+    the rectangles a person labelling Cornell would draw first (`trial_order`)."""
     from dlrobo_grasp.dataset import trial_order  # noqa: PLC0415
 
-    if len(settings_of(robot)) > 1:
-        robot.reset(**scene, gripper=setting)
     for k in trial_order(rows, mask, rng)[:VIABILITY_GRASPS]:
         command = grasp_command(GraspRectangle.from_center(*rows[k]), frame, table_z, span[1])
-        yield command is not None and robot.grasp(command).held
-
-
-def _viable(robot, frame: RGBDFrame, mask, searched: dict, settings: dict, table_z: float, scene: dict,
-            rng: np.random.Generator) -> bool:  # fmt: skip
-    """Whether some hand-chosen grasp of this placement holds."""
-    return any(any(_hand_chosen(robot, frame, mask, s, settings[s], rows, table_z, scene, rng))
-               for s, rows in searched.items())  # fmt: skip
+        if command is not None:
+            yield command
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -352,7 +341,7 @@ def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, flo
     return (float(centre - half), float(centre + half))
 
 
-def summary(trials: list[Trial], robot_name: str, robot_model: str = "articulated") -> dict:
+def summary(trials: list[Trial], robot_name: str, robot_model: str) -> dict:
     """Success over the trials with a viable placement (the thesis's rate), with its 95% interval."""
     counted = [t for t in trials if t.note != "not graspable"]
     held = sum(t.held for t in counted)

@@ -22,7 +22,7 @@ import numpy as np
 
 from dlrobo.errors import BadInputError
 
-GRIPPERS = {"pr2": (0.0, 0.08), "baxter-wide": (0.04, 0.08), "baxter-thin": (0.0, 0.04)}  # opening, metres
+OFFLINE_SPAN = (0.0, 0.08)  # openings (m) searched offline (datasets, evaluation): the PR2's gripper, as in the thesis
 ANGLES_DEG = tuple(range(15, 181, 15))
 SIZES_PX = tuple(range(10, 91, 10))
 STRIDE_PX = 10
@@ -100,15 +100,12 @@ def _rotation(angle_rad: float, centre: tuple[float, float]) -> np.ndarray:
 
 
 def candidates(obj: ObjectMask, depth_m: np.ndarray, focal_px: float,
-               gripper: str | tuple[float, float] = "pr2") -> np.ndarray:  # fmt: skip
-    """(K, 5) float32 rows (cx, cy, angle_rad, opening_px, jaw_px) of every admissible candidate. `gripper`:
-    a named search space of GRIPPERS, or the (smallest, largest) opening in metres a robot's setting spans."""
-    if isinstance(gripper, tuple):
-        lo, hi = (float(v) for v in gripper)
-    elif gripper in GRIPPERS:
-        lo, hi = GRIPPERS[gripper]
-    else:
-        raise BadInputError(f"unknown gripper {gripper!r}; choose from {', '.join(GRIPPERS)}")
+               span: tuple[float, float] = OFFLINE_SPAN) -> np.ndarray:  # fmt: skip
+    """(K, 5) float32 rows (cx, cy, angle_rad, opening_px, jaw_px) of every admissible candidate. `span`:
+    the (smallest, largest) opening in metres, a robot's gripper setting's (dlrobo_grasp.robot.settings_of)."""
+    lo, hi = (float(v) for v in span)
+    if not 0.0 <= lo < hi:
+        raise BadInputError(f"a gripper span must be 0 <= smallest < largest opening, got {span}")
     x0, y0, x1, y1 = obj.box
     xs = np.arange(x0, x1, STRIDE_PX) + 0.5
     ys = np.arange(y0, y1, STRIDE_PX) + 0.5
@@ -143,5 +140,5 @@ def candidates(obj: ObjectMask, depth_m: np.ndarray, focal_px: float,
                 np.stack([cx[centre_of], cy[centre_of], np.full(n, angle), sizes[size_of, 0], sizes[size_of, 1]], 1)
             )
     if not rows:
-        raise BadInputError(f"no candidate rectangle fits the gripper {gripper} on this object")
+        raise BadInputError(f"no candidate rectangle fits the gripper span {lo:.3f}-{hi:.3f} m on this object")
     return np.concatenate(rows).astype(np.float32)

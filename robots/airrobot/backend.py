@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from dlrobo.backend import Backend
+from dlrobo.capabilities import Vehicle
 from dlrobo.errors import BadInputError, DlroboError
 from dlrobo.types import PositionTarget, VehicleState
 
@@ -38,13 +39,15 @@ def _free_udp_port() -> int:
         return int(s.getsockname()[1])
 
 
-class AirRobotBackend(Backend):
+class AirRobotBackend(Backend, Vehicle):
     summary = "Simulated AirRobot AR100-B quadrotor reached over MAVLink"
     kind = "aerial_vehicle"
     capabilities = frozenset({"mavlink_vehicle"})
     limits = MappingProxyType({"max_target_distance_m": 40.0, "max_altitude_m": 10.0})
     #: the forward camera: size, horizontal field of view, fixed pitch (negative: down)
     camera_model = MappingProxyType({"width": 320, "height": 240, "fov_x_rad": 1.0821041362364843, "pitch_rad": -0.1})
+    link_errors = 0  # bad frames pymavlink dropped (counted per connection)
+    image_retries = 0  # camera images asked for again
 
     def __init__(self, **options: Any) -> None:
         super().__init__(**options)
@@ -56,6 +59,7 @@ class AirRobotBackend(Backend):
         self._frames = 0
         self._last_ping = 0.0
         self._state = VehicleState(np.zeros(3), np.zeros(3))
+        self._simulated: bool | None = None
 
     # -- life cycle -------------------------------------------------------------------------------
     def _connect(self) -> None:
@@ -91,6 +95,7 @@ class AirRobotBackend(Backend):
             if self._process.is_alive():
                 self._process.terminate()
             self._process = None
+        self._simulated = None
 
     # -- MAVLink helpers ----------------------------------------------------------------------------
     def _ping(self) -> None:
@@ -196,9 +201,17 @@ class AirRobotBackend(Backend):
                 return state
         raise LinkError(f"the vehicle did not reach {goal.round(2).tolist()} within {timeout_s:.0f} s")
 
-    def collided(self) -> bool:
-        """A simulated vehicle: whether it touched anything since the last reset (SIM_COLLIDED)."""
-        return self.param("SIM_COLLIDED") > 0.5
+    def experimenter(self) -> SimulatedFlight | None:
+        """The simulator's experimenter (collisions, ground truth) where the vehicle is a simulation that
+        publishes SIM_COLLIDED; None for a real vehicle."""
+        if self._simulated is None:
+            self._require("experimenter")
+            try:
+                self.param("SIM_COLLIDED")
+                self._simulated = True
+            except LinkError:
+                self._simulated = False
+        return SimulatedFlight(self) if self._simulated else None
 
     def _capture_image(self, ground_truth: bool = False) -> np.ndarray:
         for _ in range(4):
@@ -207,11 +220,6 @@ class AirRobotBackend(Backend):
                 return image
             self.image_retries += 1
         raise LinkError("no complete camera frame from the vehicle after 4 requests")
-
-    def ground_truth(self) -> np.ndarray:
-        """A simulated vehicle: the obstacle segmentation of the current view (bool (H, W))."""
-        self._require("ground_truth", "mavlink_vehicle")
-        return self._capture_image(ground_truth=True) > 127
 
     def _fetch_image(self, ground_truth: bool) -> np.ndarray | None:
         import cv2  # noqa: PLC0415
@@ -239,3 +247,19 @@ class AirRobotBackend(Backend):
             return None
         self._frames += 1
         return image if kind else cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+
+
+class SimulatedFlight:
+    """The experimenter of a simulated AirRobot (a dlrobo.capabilities FlightExperimenter), over MAVLink."""
+
+    def __init__(self, backend: AirRobotBackend) -> None:
+        self.backend = backend
+
+    def collided(self) -> bool:
+        """Whether the vehicle touched anything since the last reset (SIM_COLLIDED)."""
+        return self.backend.param("SIM_COLLIDED") > 0.5
+
+    def ground_truth(self) -> np.ndarray:
+        """The obstacle segmentation of the current view (bool (H, W))."""
+        self.backend._require("ground_truth", "mavlink_vehicle")
+        return self.backend._capture_image(ground_truth=True) > 127

@@ -3,8 +3,8 @@ electric parallel gripper with sec. 2.8's two finger settings (wide: opens 8 cm,
 4 cm, closes fully), a head RGB-D camera about 1.75 m above the floor, and a compliant arm.
 
 The settings move the fingers' mounting slots, as the real gripper's do: the description's finger joints
-(a 2 x 2.08 cm stroke) are shifted outwards so that the closed gap is the setting's. `reset(...,
-gripper="thin")` swaps them. Baxter's arm is compliant (series-elastic joints): its joint drives here are
+(a 2 x 2.08 cm stroke) are shifted outwards so that the closed gap is the setting's. `select_gripper("thin")`
+swaps them. Baxter's arm is compliant (series-elastic joints): its joint drives here are
 softer than the PR2's, with gravity fed forward; they still settle within 1 mm, so the thesis's 2 cm errors
 and the visual servoing that corrects them are not modelled yet (docs/notes/grasp.md).
 """
@@ -97,7 +97,6 @@ class BaxterBackend(SapienTabletopBackend):
         aim_camera(rt, "head_pan", np.array([0.0, 0.0, CAMERA_HEIGHT_M + FLOOR_Z]), workspace)
         return rt
 
-    def _set_table(self, **scene) -> None:
-        super()._set_table(**scene)
-        setting = self._scene["gripper"]
+    def _select_gripper(self, setting: str) -> None:
+        super()._select_gripper(setting)
         self.world.use(arm_spec(setting), _description(setting)[3])

@@ -9,12 +9,13 @@ from types import MappingProxyType
 from typing import TYPE_CHECKING, Any
 
 from dlrobo.backend import Backend
+from dlrobo.capabilities import SpikingCompute
 
 if TYPE_CHECKING:
     from dlrobo.spiking import SpikingNetwork, SpikingRun
 
 
-class NeurochipBackend(Backend):
+class NeurochipBackend(Backend, SpikingCompute):
     summary = "Emulated digital leaky integrate-and-fire neuromorphic chip (integer LLIF neurons, 45 pJ/spike)"
     kind = "compute"
     capabilities = frozenset({"spiking_compute"})

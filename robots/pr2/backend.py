@@ -11,9 +11,10 @@ from typing import Any
 
 import numpy as np
 
+from dlrobo.capabilities import ForceArm
 from dlrobo.errors import BadInputError
 from dlrobo.types import CutProgress, EndEffectorState, EndEffectorWrench, Pose
-from dlrobo_sapien.backend import SapienTabletopBackend
+from dlrobo_sapien.backend import SapienTabletopBackend, TableExperimenter
 
 TORSO_M = 0.2
 TABLE_TOP_M = 0.75
@@ -70,7 +71,7 @@ def arm_spec():
     )  # fmt: skip
 
 
-class PR2Backend(SapienTabletopBackend):
+class PR2Backend(SapienTabletopBackend, ForceArm):
     summary = "Simulated Willow Garage PR2 in SAPIEN (pr2_description: head Kinect, left arm; knife force control)"
     capabilities = frozenset({"rgbd_camera", "parallel_gripper", "force_control"})
     limits = MappingProxyType(
@@ -141,10 +142,8 @@ class PR2Backend(SapienTabletopBackend):
         else:
             super()._send(command)
 
-    def cut_progress(self) -> CutProgress:
-        """How deep the item at the station is cut (for judging a cut; controllers see only the knife)."""
-        contact = self.station.contact
-        return CutProgress(float(contact.depth), float(contact.material.height_m))
+    def experimenter(self) -> PR2Experimenter:
+        return PR2Experimenter(self)
 
     def _end_effector_state(self) -> EndEffectorState:
         position, quaternion, velocity = self.station.state()
@@ -155,3 +154,21 @@ class PR2Backend(SapienTabletopBackend):
             force=np.array([fx, 0.0, fz]),
             timestamp=self.station.time_s,
         )
+
+
+class PR2Experimenter(TableExperimenter):
+    """The simulator's experimenter of the PR2: at its table (TableExperimenter) and at its cutting station
+    (a dlrobo.capabilities CuttingExperimenter: the material and knife library, how deep the item is cut)."""
+
+    backend: PR2Backend
+
+    def materials(self) -> list[str]:
+        return sorted(self.backend.library[0])
+
+    def knives(self) -> list[str]:
+        return sorted(self.backend.library[1])
+
+    def cut_progress(self) -> CutProgress:
+        """How deep the item at the station is cut (for judging a cut; controllers see only the knife)."""
+        contact = self.backend.station.contact
+        return CutProgress(float(contact.depth), float(contact.material.height_m))

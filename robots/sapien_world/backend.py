@@ -1,33 +1,38 @@
 """An articulated robot at a white table in SAPIEN with a head RGB-D camera: the shared base of PR2 and Baxter.
 
 A subclass says which published description it is (`arm_spec`), where its table, workspace and head
-camera are, and its gripper settings. `reset(object_id=..., x=..., y=..., yaw=...)` is the experimenter
-placing one object of the procedural library (offsets in metres from the workspace centre, inside the
-thesis's 25 cm square); `reset(object_id=None)` clears the table (for the background image).
-`capture_rgbd()` is a head-camera frame with the arm stowed; `grasp(command)` is sec. 2.8's execution by
-the robot's own arm (dlrobo_sapien.tabletop), its outcome naming the cause. The task sees frames and
-outcomes only.
+camera are, and its gripper settings. The robot offers what a real one does: `capture_rgbd()` (a
+head-camera frame with the arm stowed), `grasp(command)` (sec. 2.8's execution by its own arm,
+dlrobo_sapien.tabletop, the outcome naming the cause) and `select_gripper(name)`. What only the simulator
+can do is its experimenter's (`experimenter()`, a TableExperimenter): the objects on the shelf, placing
+one inside the thesis's 25 cm square (offsets in metres from the workspace centre) or clearing the table,
+trying hand-chosen grasps for viability with a floating gripper (the dataset labeller's), and judging a
+trial by physics. `reset(object_id=..., x=..., y=..., yaw=..., seed=...)` places an object too.
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Mapping
 from typing import Any, ClassVar
 
 import numpy as np
 
 from dlrobo.backend import Backend
+from dlrobo.capabilities import Grasper, RGBDCamera
 from dlrobo.errors import BadInputError
 from dlrobo.types import GraspCommand, GraspOutcome, RGBDFrame
 
 NOVEL_LIBRARY_SEED = 1  # objects of another library draw than the datasets' (seed 0): new to a detector
+HAND_GRASPS = 48  # hand-chosen grasps the experimenter tries at most per placement and setting
 
 
-class SapienTabletopBackend(Backend):
+class SapienTabletopBackend(Backend, RGBDCamera, Grasper):
     """A robot from its description at a table. Subclasses implement `_robot_table()` (a
     dlrobo_sapien.tabletop.RobotTable) and declare `gripper_settings`: name -> (largest opening, closed
     width) in metres, the first the default."""
 
     kind = "manipulator"
+    model = "articulated"
     gripper_settings: ClassVar[dict[str, tuple[float, float]]] = {"default": (0.08, 0.0)}
 
     def __init__(self, **options: Any) -> None:
@@ -37,45 +42,49 @@ class SapienTabletopBackend(Backend):
         self._scene: dict[str, Any] = {}
         self.last_run: Any = None  # the GraspRun of the latest grasp (joint trace, snapshots)
         self.keep_snapshots = False
+        self.gripper = next(iter(self.gripper_settings))
 
-    def object_catalogue(self) -> list[dict[str, Any]]:
-        """The objects `reset(object_id=...)` can place: id, category and name of each (what the
-        experimenter knows about the objects on the shelf; their shapes stay in the simulator)."""
-        from dlrobo_sapien.objects import library  # noqa: PLC0415
-
-        return [{"object_id": o.object_id, "category": o.category, "name": o.name} for o in library(NOVEL_LIBRARY_SEED)]
+    def experimenter(self) -> TableExperimenter:
+        return TableExperimenter(self)
 
     def _robot_table(self):  # pragma: no cover - every subclass has its own
         raise NotImplementedError
 
-    def _tabletop(self) -> None:
-        from dlrobo_sapien.objects import library  # noqa: PLC0415
+    def _connect(self) -> None:
+        """The objects on the shelf: the procedural library, or the meshes of the directory option `objects`
+        (each read and decomposed now, so that a bad file is an error before anything starts)."""
+        from dlrobo_sapien.objects import library, load_mesh_objects  # noqa: PLC0415
 
+        shelf = self.options.get("objects")
+        self.objects = load_mesh_objects(shelf) if shelf else library(NOVEL_LIBRARY_SEED)
+
+    def _tabletop(self) -> None:
         self.world = self._robot_table()
-        self.objects = library(NOVEL_LIBRARY_SEED)
+        self._select_gripper(self.gripper)
         if not self._scene:
             self._set_table(object_id=0)
 
-    def _set_table(self, object_id: int | None = 0, x: float = 0.0, y: float = 0.0, yaw: float = 0.0, seed: int = 0,
-                   gripper: str | None = None) -> None:  # fmt: skip
+    def _set_table(self, object_id: int | None = 0, x: float = 0.0, y: float = 0.0, yaw: float = 0.0,
+                   seed: int = 0) -> None:  # fmt: skip
         from dlrobo_sapien.grasping import Placement  # noqa: PLC0415
 
         if object_id is not None and not 0 <= int(object_id) < len(self.objects):
             raise BadInputError(f"object_id must be in 0..{len(self.objects) - 1}, got {object_id}")
-        setting = gripper or next(iter(self.gripper_settings))
-        if setting not in self.gripper_settings:
-            raise BadInputError(f"unknown gripper setting {setting!r}; choose from {', '.join(self.gripper_settings)}")
         self._scene = {
             "spec": None if object_id is None else self.objects[int(object_id)],
             "placement": Placement(float(x), float(y), float(yaw)),
             "rng": np.random.default_rng([int(seed), 7]),
-            "gripper": setting,
         }
+
+    def _select_gripper(self, setting: str) -> None:
+        if self.world is None:
+            self._tabletop()
+        self.gripper = setting
 
     def _reset(self, **scene: Any) -> None:
         """A tabletop scene: `object_id` (None: the bare table), `x`, `y` (m from the workspace centre),
-        `yaw` (rad), `seed` (sensor noise) and `gripper` (a gripper setting)."""
-        known = {"object_id", "x", "y", "yaw", "seed", "gripper"}
+        `yaw` (rad) and `seed` (sensor noise)."""
+        known = {"object_id", "x", "y", "yaw", "seed"}
         if set(scene) - known:
             raise BadInputError(
                 f"{self.name or 'robot'} reset: unknown scene key(s) {', '.join(sorted(set(scene) - known))}"
@@ -86,7 +95,6 @@ class SapienTabletopBackend(Backend):
 
     def _close(self) -> None:
         self.world = None
-        self.objects = None
         self._scene = {}
 
     def _capture_rgbd(self) -> RGBDFrame:
@@ -99,13 +107,19 @@ class SapienTabletopBackend(Backend):
         if self.world is None:
             self._tabletop()
         s = self._scene
-        widest, closed = self.gripper_settings[s["gripper"]]
+        widest, closed = self.gripper_settings[self.gripper]
         sent = GraspCommand(command.pose, command.approach, min(command.opening_m, widest))
         if s["spec"] is None:
-            return GraspOutcome(sent, False, "nothing to grasp")
+            return GraspOutcome(sent, False, "dropped")
         approach = np.asarray(command.approach, float) / np.linalg.norm(command.approach)
         run = self.world.execute(
-            s["spec"], s["placement"], command.pose.position, command.pose.rotation(), approach, widest, closed,
+            s["spec"],
+            s["placement"],
+            command.pose.position,
+            command.pose.rotation(),
+            approach,
+            widest,
+            closed,
             snapshots=self.keep_snapshots,
         )
         self.last_run = run
@@ -116,3 +130,51 @@ class SapienTabletopBackend(Backend):
             self._grasp(command)
             return
         super()._send(command)
+
+
+class TableExperimenter:
+    """The simulator's experimenter at a SapienTabletopBackend's table (a dlrobo.capabilities
+    TabletopExperimenter): places objects of the procedural library, tries hand-chosen grasps with the
+    dataset labeller's floating gripper (dlrobo_sapien.grasping) on the very placement, and judges trials
+    by physics."""
+
+    _hands: Any = None  # one floating-gripper world per process
+
+    def __init__(self, backend: SapienTabletopBackend) -> None:
+        self.backend = backend
+
+    def catalogue(self) -> list[dict[str, Any]]:
+        return [{"object_id": o.object_id, "category": o.category, "name": o.name} for o in self.backend.objects]
+
+    def place(self, object_id: int, x: float, y: float, yaw: float, seed: int = 0) -> None:
+        self.backend.reset(object_id=object_id, x=x, y=y, yaw=yaw, seed=seed)
+
+    def clear(self) -> None:
+        self.backend.reset(object_id=None)
+
+    def _holds(self, command: GraspCommand, setting: str) -> bool:
+        """Whether the experimenter's floating gripper, opened to the setting's width and sent to
+        `command` (top-down, robot base frame), lifts the object and holds it."""
+        from dlrobo_sapien.grasping import Grasp, GraspWorld  # noqa: PLC0415
+
+        backend = self.backend
+        spec = backend._scene.get("spec")
+        if spec is None:
+            return False
+        if TableExperimenter._hands is None:
+            TableExperimenter._hands = GraspWorld()
+        widest, closed = backend.gripper_settings[setting]
+        x, y, z = np.asarray(command.pose.position) - backend.world.table_origin()
+        grasp = Grasp(float(x), float(y), float(z), command.pose.yaw, min(command.opening_m, widest))
+        return TableExperimenter._hands.trial(spec, backend._scene["placement"], grasp, closed)
+
+    def viable(self, commands: Iterable[GraspCommand], setting: str) -> bool:
+        return any(self._holds(c, setting) for c, _ in zip(commands, range(HAND_GRASPS), strict=False))
+
+    def setting_for(self, object_id: int, tries: Mapping[str, Iterable[GraspCommand]]) -> str:
+        holds = {s: sum(self._holds(c, s) for c, _ in zip(commands, range(HAND_GRASPS), strict=False))
+                 for s, commands in tries.items()}  # fmt: skip
+        return max(self.backend.gripper_settings, key=lambda s: holds.get(s, -1))
+
+    def judge(self, outcome: GraspOutcome) -> str:
+        return outcome.cause or ("held" if outcome.held else "dropped")

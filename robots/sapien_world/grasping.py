@@ -92,6 +92,8 @@ def _add_collision(builder, part: Part, pose: sapien.Pose, material, density: fl
         builder.add_sphere_collision(pose, part.size[0], material, density=density)
     elif part.shape == "capsule":
         builder.add_capsule_collision(pose, *part.size, material, density=density)
+    elif part.shape == "convex":
+        builder.add_convex_collision_from_file(part.mesh_file, pose, (1.0, 1.0, 1.0), material, density=density)
     else:
         builder.add_cylinder_collision(pose, *part.size, material, density=density)
 
@@ -121,7 +123,10 @@ class GraspWorld:
 
     # -- rendering ----------------------------------------------------------------------------------
     def _mesh_file(self, spec: ObjectSpec) -> Path:
-        """The object's trimesh surface as an OBJ file, written once per process."""
+        """The object's surface as an OBJ file: a user's normalised mesh, or the library object's trimesh
+        surface written once per process."""
+        if "mesh" in spec.meta:
+            return Path(spec.meta["mesh"])
         path = Path(self._meshes.name) / f"object_{spec.object_id:04d}.obj"
         if not path.exists():
             mesh(spec).export(path)
@@ -279,12 +284,3 @@ def pixel_to_world(u: np.ndarray, v: np.ndarray, z: np.ndarray, intrinsics, came
     y_cv = (np.asarray(v) + 0.5 - intrinsics.cy) * z / intrinsics.fy
     local = np.stack([z, -x_cv, -y_cv], axis=-1)  # SAPIEN camera frame: x forward, y left, z up
     return local @ quat2mat(camera_pose.quaternion).T + camera_pose.position
-
-
-def camera_points(depth: np.ndarray, intrinsics) -> np.ndarray:
-    """(H, W, 3) camera-frame points (x right, y down, z forward; metres), NaN where depth is missing."""
-    h, w = depth.shape
-    vv, uu = np.mgrid[0:h, 0:w]
-    x = (uu + 0.5 - intrinsics.cx) * depth / intrinsics.fx
-    y = (vv + 0.5 - intrinsics.cy) * depth / intrinsics.fy
-    return np.stack([x, y, depth], axis=-1).astype(np.float32)

@@ -10,20 +10,24 @@ objects.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
+
+from dlrobo.errors import BadInputError
 
 CATEGORIES = ("kitchen tools", "lab tools", "containers", "toys", "others")
 
 
 @dataclass(frozen=True)
 class Part:
-    shape: (
-        str  # "box" (half sizes), "sphere" (r), "capsule" (r, half length along x), "cylinder" (r, half length along x)
-    )
+    # "box" (half sizes), "sphere" (r), "capsule" (r, half length along x), "cylinder" (r, half length along x),
+    # "convex" (a convex piece of a user's mesh: `mesh_file`)
+    shape: str
     size: tuple[float, ...]
     position: tuple[float, float, float]
     euler: tuple[float, float, float] = (0.0, 0.0, 0.0)  # roll, pitch, yaw
+    mesh_file: str = ""
 
 
 @dataclass(frozen=True)
@@ -146,6 +150,9 @@ def mesh(spec: ObjectSpec):
     import trimesh  # noqa: PLC0415
     from transforms3d.euler import euler2mat  # noqa: PLC0415
 
+    if "mesh" in spec.meta:  # a user's mesh, normalised by load_mesh_objects
+        return trimesh.load(spec.meta["mesh"], force="mesh")
+
     along_x = trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0])  # trimesh's z axis -> SAPIEN's x
     pieces = []
     for part in spec.parts:
@@ -165,3 +172,90 @@ def mesh(spec: ObjectSpec):
         piece.apply_transform(pose)
         pieces.append(piece)
     return trimesh.util.concatenate(pieces)
+
+
+# -- user objects: a directory of meshes ---------------------------------------------------------------
+MESH_SUFFIXES = (".obj", ".stl", ".ply", ".glb")
+MAX_HULLS = 16  # convex pieces of one object's collision shape at most
+USER_COLOURS = ((0.85, 0.3, 0.2), (0.2, 0.5, 0.85), (0.9, 0.75, 0.2), (0.3, 0.7, 0.35), (0.6, 0.35, 0.75))
+
+
+def _cache_dir() -> Path:
+    import os  # noqa: PLC0415
+
+    return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "dlrobo" / "meshes"
+
+
+def _read_mesh(path: Path):
+    """The file's surface as one trimesh mesh, checked: a BadInputError naming the file otherwise."""
+    import trimesh  # noqa: PLC0415
+
+    try:
+        surface = trimesh.load(path, force="mesh", process=True)
+    except Exception as exc:  # trimesh raises many kinds for a bad file  # noqa: BLE001
+        raise BadInputError(f"{path}: cannot be read as a mesh ({type(exc).__name__}: {exc})") from None
+    if not isinstance(surface, trimesh.Trimesh) or len(surface.faces) < 4:
+        raise BadInputError(f"{path}: holds no surface (fewer than 4 triangles)")
+    if not np.all(np.isfinite(surface.vertices)):
+        raise BadInputError(f"{path}: has vertices that are not finite numbers")
+    extents = surface.bounding_box.extents
+    if extents.min() < 1e-3 or extents.max() > 1.0:
+        raise BadInputError(f"{path}: is {extents.round(4).tolist()} m across; meshes must be in metres, "
+                            "each side between 1 mm and 1 m (a degenerate or mis-scaled mesh)")  # fmt: skip
+    if surface.area < 1e-6:
+        raise BadInputError(f"{path}: is degenerate (no surface area)")
+    return surface
+
+
+def _hull_files(surface, key: str) -> list[Path]:
+    """The convex decomposition (coacd) of a mesh as OBJ files, cached under its content hash."""
+    import shutil  # noqa: PLC0415
+    import tempfile  # noqa: PLC0415
+
+    import coacd  # noqa: PLC0415
+    import trimesh  # noqa: PLC0415
+
+    folder = _cache_dir() / key
+    if not (folder / "done").exists():
+        folder.parent.mkdir(parents=True, exist_ok=True)
+        scratch = Path(tempfile.mkdtemp(prefix=f".{key}-", dir=folder.parent))
+        coacd.set_log_level("error")
+        pieces = coacd.run_coacd(coacd.Mesh(surface.vertices, surface.faces), threshold=0.05,
+                                 max_convex_hull=MAX_HULLS, seed=0)  # fmt: skip
+        for k, (v, f) in enumerate(pieces):
+            trimesh.Trimesh(v, f).export(scratch / f"hull_{k:02d}.obj")
+        (scratch / "done").write_text(str(len(pieces)))
+        shutil.rmtree(folder, ignore_errors=True)
+        scratch.rename(folder)  # atomic: a half-written decomposition is never used
+    return sorted(folder.glob("hull_*.obj"))
+
+
+def load_mesh_objects(directory: str | Path, density: float = 400.0) -> list[ObjectSpec]:
+    """One object per mesh file in `directory` (OBJ, STL, PLY, GLB; metres): its surface for appearance,
+    its coacd convex decomposition (cached per mesh) for collision, its mass from `density` (kg/m^3). Each
+    rests on z = 0, centred on its bounding box. A file that cannot be read or is degenerate is a
+    BadInputError naming it, before anything else happens."""
+    import hashlib  # noqa: PLC0415
+
+    root = Path(directory)
+    if not root.is_dir():
+        raise BadInputError(f"--objects {root}: not a directory of meshes")
+    files = sorted(p for p in root.iterdir() if p.suffix.lower() in MESH_SUFFIXES and p.is_file())
+    if not files:
+        raise BadInputError(f"--objects {root}: no mesh files ({', '.join(MESH_SUFFIXES)})")
+    if not np.isfinite(density) or density <= 0:
+        raise BadInputError(f"the objects' density must be positive, got {density}")
+    surfaces = [(path, _read_mesh(path)) for path in files]  # every file checked before any decomposition
+    out = []
+    for k, (path, surface) in enumerate(surfaces):
+        low, high = surface.bounds
+        surface.apply_translation([-(low[0] + high[0]) / 2, -(low[1] + high[1]) / 2, -low[2]])
+        key = hashlib.sha256(path.read_bytes()).hexdigest()[:16]
+        hulls = _hull_files(surface, key)
+        visual = _cache_dir() / key / "surface.obj"
+        if not visual.exists():
+            surface.export(visual)
+        parts = tuple(Part("convex", (), (0.0, 0.0, 0.0), mesh_file=str(h)) for h in hulls)
+        out.append(ObjectSpec(k, "user", path.stem, parts, USER_COLOURS[k % len(USER_COLOURS)], "matte",
+                              density, meta={"mesh": str(visual), "file": str(path)}))  # fmt: skip
+    return out

@@ -130,6 +130,10 @@ class RobotTable:
         return Pose.from_matrix(m[:3, 3], m[:3, :3])
 
     def _mesh_file(self, spec: ObjectSpec) -> Path:
+        """The object's surface as an OBJ file: a user's normalised mesh, or the library object's trimesh
+        surface written once per process."""
+        if "mesh" in spec.meta:
+            return Path(spec.meta["mesh"])
         path = Path(self._meshes.name) / f"object_{spec.object_id:04d}.obj"
         if not path.exists():
             mesh(spec).export(path)
