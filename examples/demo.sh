@@ -23,7 +23,7 @@ for setting in baxter-wide baxter-thin; do
 done
 
 echo "== grasp: the simulated PR2 executes detected grasps on objects new to the detector (sec. 2.8's protocol)"
-$DLROBO grasp run --robot pr2 --trials 3 --objects 3 --json "$OUT/grasp_run.json"
+$DLROBO grasp run --robot pr2 --trials 3 --distinct 3 --json "$OUT/grasp_run.json"
 
 echo "== avoid: obstacle map of a shipped frame, belief propagation as spiking neurons on the chip emulator"
 $DLROBO avoid detect plugins/avoid/models/sample_frame.png --compute neurochip --png "$OUT/avoid_detect.png" --json "$OUT/avoid_detect.json"

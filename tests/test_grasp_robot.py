@@ -141,7 +141,7 @@ def test_grasp_run_through_the_cli(tmp_path):
     from dlrobo.plugins import discover
 
     out = tmp_path / "run.json"
-    args = ["grasp", "run", "--robot", "baxter", "--trials", "1", "--objects", "1", "--seed", "3"]
+    args = ["grasp", "run", "--robot", "baxter", "--trials", "1", "--distinct", "1", "--seed", "3"]
     result = CliRunner().invoke(make_app(discover(env={})), [*args, "--json", str(out), "--results", str(tmp_path)])
     assert result.exit_code == 0, result.output
     doc = json.loads(out.read_text())

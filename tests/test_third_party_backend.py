@@ -37,7 +37,7 @@ def test_an_installed_third_party_robot_runs_grasp_run_unmodified(tmp_path):
     listed = dlrobo(target, "plugins", "--json")
     assert "boxbot" in {b["name"] for b in json.loads(listed.stdout)["backends"]}
     out = tmp_path / "run.json"
-    result = dlrobo(target, "grasp", "run", "--robot", "boxbot", "--trials", "4", "--objects", "3", "--json", str(out))
+    result = dlrobo(target, "grasp", "run", "--robot", "boxbot", "--trials", "4", "--distinct", "3", "--json", str(out))
     assert result.returncode == 0, result.stderr
     doc = json.loads(out.read_text())
     assert doc["robot"] == "boxbot" and doc["robot_model"] == "geometric"

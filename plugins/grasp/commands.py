@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import shutil
 import time
 from pathlib import Path
@@ -317,6 +318,21 @@ def evaluate(data: Path, results: Path, json_out: Path | None, iterations: int, 
     return result
 
 
+def _floating_figures(path: Path) -> dict | None:
+    """The floating-gripper figures of an earlier results file (kept beside the articulated robot's)."""
+    try:
+        old = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(old, dict):
+        return None
+    if isinstance(old.get("floating_gripper"), dict):
+        return old["floating_gripper"]
+    if old.get("robot_model", "floating gripper") == "floating gripper" and "success" in old:
+        return {k: old[k] for k in ("success", "ci95", "trials", "not_graspable", "by_category") if k in old}
+    return None
+
+
 def run_robot(robot, robot_name: str, model: Path, trials: int, objects: int, seed: int, json_out: Path | None,
               results: Path | None, approach: str = "top-down") -> dict:  # fmt: skip
     """Sec. 2.8 on a connected simulated robot: grasp trials with the detector, a summary and its files."""
@@ -334,6 +350,10 @@ def run_robot(robot, robot_name: str, model: Path, trials: int, objects: int, se
         atomic_write_json(json_out, result)
     if results:
         from dlrobo_grasp.report import write_robot  # noqa: PLC0415
+
+        floating = _floating_figures(Path(results) / f"grasp-robot-{robot_name}.json")
+        if floating and result["robot_model"] != "floating gripper":
+            result["floating_gripper"] = floating
 
         for path in write_robot(result, frames, Path(results)):
             console.print(f"wrote {path}")

@@ -238,9 +238,25 @@ def write(result: dict, results: Path, meta: dict) -> list[Path]:
     return paths
 
 
+def _success_table(result: dict) -> list[str]:
+    """Ours beside the thesis's, and beside the earlier floating-gripper figures where the file had them."""
+    low, high, thesis = *result["ci95"], result["thesis_success"]
+    ours = f"{result['success']:.2f} (95% {low:.2f}-{high:.2f}, {result['trials']} trials)"
+    real = f"{thesis:.2f} (100 trials)" if thesis is not None else "-"
+    floating = result.get("floating_gripper")
+    if not floating:
+        return ["| | ours (simulated) | thesis (real robot) |", "|---|---|---|", f"| success rate | {ours} | {real} |"]
+    flo = f"{floating['success']:.2f} ({floating['trials']} trials)"
+    return [
+        f"| | ours ({result.get('robot_model', 'simulated')}) | ours (floating gripper, earlier) "
+        "| thesis (real robot) |",
+        "|---|---|---|---|",
+        f"| success rate | {ours} | {flo} | {real} |",
+    ]
+
+
 def _robot_md(result: dict) -> str:
-    name, low, high = result["robot"], *result["ci95"]
-    thesis = result["thesis_success"]
+    name = result["robot"]
     lines = [
         f"# Grasps executed by the simulated {name} (thesis sec. 2.8, Tables 2.4-2.5)",
         "",
@@ -260,10 +276,7 @@ def _robot_md(result: dict) -> str:
         f"{result['trials']} counted trials over {result['objects']} objects ({result['not_graspable']} left out "
         f"as not graspable), seed {result['seed']}; detector `{result['model']}`.",
         "",
-        "| | ours (simulated) | thesis (real robot) |",
-        "|---|---|---|",
-        f"| success rate | {result['success']:.2f} (95% {low:.2f}-{high:.2f}) | "
-        + (f"{thesis:.2f} (100 trials) |" if thesis is not None else "- |"),
+        *_success_table(result),
         "",
         "By object category:",
         "",

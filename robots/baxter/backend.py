@@ -32,6 +32,11 @@ SETTINGS = {"wide": (0.08, 0.04), "thin": (0.04, 0.0)}  # (largest opening, clos
 # tool frame left_gripper: z along the fingers (the approach), y the line the jaws close along
 TOOL_FROM_GRASP = np.column_stack([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 ARM_STIFFNESS, ARM_DAMPING = 600.0, 30.0  # N·m/rad, N·m·s/rad: soft, as series-elastic joints are
+# PhysX's joint friction coefficient of the arm's joints (the description gives 0): with the soft drives it
+# stops the hand 1-2 cm short of its targets, the size of the errors the thesis saw (measured, docs/notes)
+ARM_JOINT_FRICTION = 0.04
+# the hand camera, on left_hand_camera_axis_link (the hand's axes): looking along the hand's z axis
+HAND_CAMERA_MOUNT = np.array([[0.0, -1.0, 0.0, 0.0], [0.0, 0.0, -1.0, 0.0], [1.0, 0.0, 0.0, 0.0], [0, 0, 0, 1.0]])
 
 
 def _fingers_at(v: float) -> dict[str, float]:
@@ -75,7 +80,7 @@ def arm_spec(setting: str):
         urdf=urdf, arm_joints=LEFT_ARM, tool_link="left_gripper", tool_from_grasp=TOOL_FROM_GRASP,
         home=dict(zip(LEFT_ARM, START, strict=True)), fingers=fingers, stiffness=ARM_STIFFNESS,
         damping=ARM_DAMPING, tip_links=TIPS, finger_stiffness=2e3, finger_damping=20.0, finger_force_limit=20.0,
-        max_joint_speed=0.8,
+        max_joint_speed=0.8, joint_friction=ARM_JOINT_FRICTION,
     )  # fmt: skip
 
 
@@ -86,7 +91,7 @@ class BaxterBackend(SapienTabletopBackend):
     gripper_settings = SETTINGS
 
     def _robot_table(self):
-        from dlrobo_sapien.tabletop import TOP_DOWN_GRASP, RobotTable, Table, aim_camera  # noqa: PLC0415
+        from dlrobo_sapien.tabletop import TOP_DOWN_GRASP, HandCamera, RobotTable, Table, aim_camera  # noqa: PLC0415
 
         setting = next(iter(SETTINGS))
         top = FLOOR_Z + TABLE_TOP_M
@@ -95,6 +100,8 @@ class BaxterBackend(SapienTabletopBackend):
         rt = RobotTable(arm_spec(setting), table, workspace, "head", np.eye(4), tip_reach_m=_description(setting)[3])
         rt.stow(STOW_TOOL_AT, TOP_DOWN_GRASP)
         aim_camera(rt, "head_pan", np.array([0.0, 0.0, CAMERA_HEIGHT_M + FLOOR_Z]), workspace)
+        if self.options.get("servo", False):  # measured to hurt here (docs/notes/grasp.md): off by default
+            rt.attach_hand_camera(HandCamera("left_hand_camera_axis_link", HAND_CAMERA_MOUNT))
         return rt
 
     def _select_gripper(self, setting: str) -> None:

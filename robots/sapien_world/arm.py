@@ -47,6 +47,7 @@ class ArmSpec:
     tip_links: tuple[str, ...] = ()  # links whose surfaces grip: tape or rubber on the real fingertips
     tip_friction: tuple[float, float] = (1.5, 1.2)  # static, dynamic
     max_joint_speed: float = 1.0  # rad/s of the largest joint move in a joint-space motion
+    joint_friction: float = 0.0  # PhysX's friction coefficient of the arm joints (their gearboxes)
 
 
 class ArmKinematics:
@@ -181,7 +182,7 @@ class Arm:
         self.index = {j.name: k for k, j in enumerate(self.robot.get_active_joints())}
         finger_joints = set(spec.fingers(0.0)) | set(spec.follower_joints)
         for name, j in self.joints.items():
-            j.set_friction(0.0)
+            j.set_friction(spec.joint_friction if name in spec.arm_joints else 0.0)
             if name in finger_joints:
                 j.set_drive_property(spec.finger_stiffness, spec.finger_damping, spec.finger_force_limit)
             else:

@@ -101,7 +101,25 @@ class SapienTabletopBackend(Backend, RGBDCamera, Grasper):
         if self.world is None:
             self._tabletop()
         s = self._scene
-        return self.world.capture(s["spec"], s["placement"], s["rng"])
+        self._last_frame = self.world.capture(s["spec"], s["placement"], s["rng"])
+        return self._last_frame
+
+    def _seen_near(self, point: np.ndarray) -> np.ndarray | None:
+        """Where the last head-camera frame saw something standing on the table within SERVO_RADIUS_M of
+        `point` (the centroid of its points, robot frame): what the hand camera's view is servoed to."""
+        from dlrobo_sapien.tabletop import SERVO_RADIUS_M  # noqa: PLC0415
+
+        frame = getattr(self, "_last_frame", None)
+        if frame is None:
+            return None
+        v, u = np.mgrid[0 : frame.depth.shape[0] : 2, 0 : frame.depth.shape[1] : 2]
+        z = frame.depth[v, u]
+        ok = np.isfinite(z)
+        points = frame.to_world(u[ok], v[ok], z[ok])
+        above = (points[:, 2] > self.world.table.top_z + 0.01) & (
+            np.linalg.norm(points[:, :2] - point[:2], axis=1) < SERVO_RADIUS_M
+        )
+        return points[above].mean(axis=0) if above.sum() >= 20 else None
 
     def _grasp(self, command: GraspCommand) -> GraspOutcome:
         if self.world is None:
@@ -112,16 +130,9 @@ class SapienTabletopBackend(Backend, RGBDCamera, Grasper):
         if s["spec"] is None:
             return GraspOutcome(sent, False, "dropped")
         approach = np.asarray(command.approach, float) / np.linalg.norm(command.approach)
-        run = self.world.execute(
-            s["spec"],
-            s["placement"],
-            command.pose.position,
-            command.pose.rotation(),
-            approach,
-            widest,
-            closed,
-            snapshots=self.keep_snapshots,
-        )
+        centroid = self._seen_near(command.pose.position) if self.world.hand is not None else None
+        run = self.world.execute(s["spec"], s["placement"], command.pose.position, command.pose.rotation(), approach,
+                                 widest, closed, snapshots=self.keep_snapshots, centroid=centroid)  # fmt: skip
         self.last_run = run
         return GraspOutcome(sent, run.cause == "held", run.cause)
 

@@ -63,12 +63,35 @@ class Table:
 @dataclass
 class GraspRun:
     """What one executed grasp did: its cause, the joint trace (time, commanded, measured arm angles), the
-    tool's distance to the pre-grasp target when it got there, and snapshots for pictures."""
+    tool's distance to the pre-grasp target when it got there (and after visual servoing, with the servo's
+    steps), and snapshots for pictures."""
 
     cause: str
     trace: list
     pre_grasp_error_m: float | None = None
     snapshots: dict | None = None
+    servo_error_m: float | None = None
+    servo_steps: int = 0
+    grasp_error_m: float | None = None  # across the approach, of the tool at the end of the drive (before closing)
+
+
+@dataclass(frozen=True)
+class HandCamera:
+    """A colour camera on a link of the arm (Baxter's hand camera): `mount` (4x4) in the link's frame, a
+    SAPIEN camera frame (x forward, y left, z up)."""
+
+    link: str
+    mount: np.ndarray
+    width: int = 320
+    height: int = 200
+    fov_x_rad: float = np.deg2rad(60.0)
+
+
+SERVO_STEPS = 4  # visual-servoing corrections at most
+HOVER_STEP = 10  # the servo runs this many cm into the 14 cm drive: the fingertips still above the object
+SERVO_DONE_M = 0.003  # stop correcting once the hand camera puts the hand this close
+SERVO_RADIUS_M = 0.07  # the part of the object both cameras' centroids are taken over, around the grasp point
+SEGMENT_THRESHOLD = 60  # summed |RGB difference| from the table's colour that makes a pixel the object's
 
 
 class RobotTable:
@@ -96,6 +119,83 @@ class RobotTable:
         self._outside = None
         self._object_entity = None
         self._meshes = tempfile.TemporaryDirectory(prefix="dlrobo-robot-objects-")
+        self.hand: HandCamera | None = None
+        self._hand_camera = None
+        self._hand_calibration: dict = {}  # finger joints -> (own pixels, table colour)
+
+    def attach_hand_camera(self, hand: HandCamera) -> None:
+        """Mount a hand camera: from then on every grasp is corrected by visual servoing (`execute`)."""
+        self.hand = hand
+        fov_y = 2.0 * np.arctan(np.tan(hand.fov_x_rad / 2) * hand.height / hand.width)
+        self._hand_camera = self.scene.add_camera("hand", hand.width, hand.height, fov_y, 0.02, 5.0)
+
+    def hand_camera_pose(self, qpos: np.ndarray) -> np.ndarray:
+        """The hand camera's world pose (4x4) with the robot at `qpos`."""
+        self.pose_robot(qpos)
+        return self.link_pose(self.hand.link) @ self.hand.mount
+
+    def hand_image(self, qpos: np.ndarray, spec: ObjectSpec | None, placement: Placement,
+                   object_pose: np.ndarray | None) -> np.ndarray:  # fmt: skip
+        """The hand camera's colour image (H, W, 3) uint8 with the robot at `qpos` and the object (placed at
+        `placement` on a body at the world pose `object_pose`, or nothing)."""
+        m = self.hand_camera_pose(qpos)
+        self._hand_camera.set_entity_pose(to_sapien(Pose.from_matrix(m[:3, 3], m[:3, :3])))
+        self.place_visual(spec, placement, object_pose)
+        self.scene.update_render()
+        self._hand_camera.take_picture()
+        rgb = np.clip(self._hand_camera.get_picture("Color")[..., :3] * 255 + 0.5, 0, 255).astype(np.uint8)
+        self.pose_robot(self.home)
+        return rgb
+
+    def _own_pixels(self, qpos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(the hand-camera pixels where the robot's own gripper shows at this finger opening, the table's
+        colour): a look at the bare table, as a robot calibrates its hand camera once per finger opening."""
+        key = tuple(np.round(np.asarray(qpos)[[self.index[n] for n in self.spec.fingers(0.0)]], 3))
+        if key not in self._hand_calibration:
+            image = self.hand_image(qpos, None, Placement(0.0, 0.0, 0.0), None).astype(int)
+            table = np.median(image.reshape(-1, 3), axis=0)
+            own = np.abs(image - table).sum(axis=2) > SEGMENT_THRESHOLD
+            self._hand_calibration[key] = (own, table)
+        return self._hand_calibration[key]
+
+    def _servo(self, arm: Arm, spec: ObjectSpec, placement: Placement, obj, pre: np.ndarray, pre_angles, tool,
+               centroid, grasp_xy: np.ndarray) -> tuple[np.ndarray, int]:  # fmt: skip
+        """Visual servoing at the pre-grasp (thesis sec. 2.8, Baxter): segment the object by colour in the hand
+        camera, back-project it from where the robot believes its hand is (the commanded joint angles), and
+        shift the hand by the difference between the centroid of its part within SERVO_RADIUS_M of the grasp
+        point and where the head camera saw that part (`centroid`), until within SERVO_DONE_M. Returns (the
+        correction applied, steps)."""
+        shift, steps = np.zeros(3), 0
+        for steps in range(1, SERVO_STEPS + 1):  # noqa: B007 - the count is returned
+            qpos = np.asarray(arm.robot.get_qpos(), float)
+            own, table = self._own_pixels(qpos)
+            image = self.hand_image(qpos, spec, placement, obj.get_pose().to_transformation_matrix()).astype(int)
+            mask = (np.abs(image - table).sum(axis=2) > SEGMENT_THRESHOLD) & ~own
+            if mask.sum() < 20:
+                return shift, steps - 1  # the object is not in view: nothing to correct by
+            v, u = np.nonzero(mask)
+            wanted = qpos.copy()
+            wanted[arm.arm_index] = pre_angles
+            cam = self.hand_camera_pose(wanted)
+            k = self.hand
+            f = (k.width / 2) / np.tan(k.fov_x_rad / 2)
+            rays = np.stack([np.ones(u.size), -(u + 0.5 - k.width / 2) / f, -(v + 0.5 - k.height / 2) / f])
+            rays = cam[:3, :3] @ rays
+            points = cam[:3, 3, None] + rays * (centroid[2] - cam[2, 3]) / rays[2]  # on the centroid's height
+            near = np.linalg.norm(points[:2].T - grasp_xy, axis=1) < SERVO_RADIUS_M
+            if near.sum() < 20:
+                return shift, steps - 1
+            seen = points[:, near].mean(axis=1)
+            error = np.array([centroid[0] - seen[0], centroid[1] - seen[1], 0.0])  # the hand is off by this
+            if np.linalg.norm(error) < SERVO_DONE_M:
+                return shift, steps
+            shift -= error
+            angles = self.kin.solve(tool(pre + shift), arm.arm_targets(), tries=2)
+            if angles is None:
+                return shift + error, steps
+            arm.move_to(angles, 0.4)
+            arm.hold(0.2)
+        return shift, steps
 
     def use(self, spec: ArmSpec, tip_reach_m: float) -> None:
         """Execute grasps with another hand on the same arm (a finger setting); the render scene stays."""
@@ -210,10 +310,11 @@ class RobotTable:
         return scene, arm, obj
 
     def execute(self, spec: ObjectSpec, placement: Placement, end: np.ndarray, rotation: np.ndarray,
-                approach: np.ndarray, opening_m: float, closed_m: float, *,
-                snapshots: bool = False) -> GraspRun:  # fmt: skip
+                approach: np.ndarray, opening_m: float, closed_m: float, *, snapshots: bool = False,
+                centroid: np.ndarray | None = None) -> GraspRun:  # fmt: skip
         """Sec. 2.8's grasp of the object: `end` is where the fingertips stop, `rotation` the grasp frame (x
-        along the opening axis, z back along the approach)."""
+        along the opening axis, z back along the approach). With a hand camera and `centroid` (where the head
+        camera saw the object, robot frame) the pre-grasp is corrected by visual servoing first."""
         scene, arm, obj = self.new_trial(spec, placement, opening_m)
         tool_r = rotation @ self.spec.tool_from_grasp
         approach = np.asarray(approach, float) / np.linalg.norm(approach)
@@ -240,8 +341,25 @@ class RobotTable:
         if not arm.move_to(pre_angles) or not arm.hold(0.3):
             return GraspRun("collision", arm.trace)
         error = float(np.linalg.norm(arm.tool_pose()[:3, 3] - pre))
-        if not arm.follow(forward, 1.0) or not arm.hold(0.2):
-            return GraspRun("collision", arm.trace, error)
+        servoed, steps = None, 0
+        if self.hand is not None and centroid is not None:  # drive to the hover, servo there, then the rest
+            hover = pre + (end - pre) * HOVER_STEP / 14
+            if not arm.follow(forward[:HOVER_STEP], 1.0 * HOVER_STEP / 14) or not arm.hold(0.2):
+                return GraspRun("collision", arm.trace, error)
+            shift, steps = self._servo(arm, spec, placement, obj, hover, forward[HOVER_STEP - 1], tool,
+                                       np.asarray(centroid, float), np.asarray(end, float)[:2])  # fmt: skip
+            servoed = float(np.linalg.norm((arm.tool_pose()[:3, 3] - hover)[:2]))
+            rest = 14 - HOVER_STEP
+            forward = _line_ik(self.kin, [tool(hover + shift + (end - hover) * k / rest) for k in range(1, rest + 1)],
+                               arm.arm_targets())  # fmt: skip
+            lift = forward and _line_ik(self.kin, [tool(end + shift + (top - end) * k / 15) for k in range(1, 16)],
+                                        forward[-1])  # fmt: skip
+            if not lift:
+                return GraspRun("unreachable", arm.trace, error, None, servoed, steps)
+        if not arm.follow(forward, 1.0 * len(forward) / 14) or not arm.hold(0.2):
+            return GraspRun("collision", arm.trace, error, None, servoed, steps)
+        miss = arm.tool_pose()[:3, 3] - end
+        miss = float(np.linalg.norm(miss - (miss @ approach) * approach))
         arm.watch = None  # from the close on, the fingers may press the object onto the table
         arm.grip(closed_m, 0.6)
         arm.hold(0.2)
@@ -253,7 +371,7 @@ class RobotTable:
         if snapshots:
             shots["lift"] = (np.asarray(arm.robot.get_qpos(), float), obj.get_pose().to_transformation_matrix())
         held = float(obj.get_pose().p[2]) - start_z > HELD_RISE_M
-        return GraspRun("held" if held else "dropped", arm.trace, error, shots)
+        return GraspRun("held" if held else "dropped", arm.trace, error, shots, servoed, steps, miss)
 
 
 def _line_ik(kin: ArmKinematics, poses: list[np.ndarray], seed: np.ndarray) -> list[np.ndarray] | None:
