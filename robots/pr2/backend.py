@@ -16,7 +16,7 @@ from dlrobo.errors import BadInputError
 from dlrobo.types import CutProgress, EndEffectorState, EndEffectorWrench, Pose
 from dlrobo_sapien.backend import SapienTabletopBackend, TableExperimenter
 
-TORSO_M = 0.2
+TORSO_M = 0.3  # of its 0.33 m: at 0.2 m, 12 of 40 random top-down grasps could not be lifted the 30 cm of sec. 2.8
 TABLE_TOP_M = 0.75
 WORKSPACE_XY = (0.62, 0.18)  # the 25 cm square's centre in the base frame: in front of the left shoulder
 LEFT_ARM = ("l_shoulder_pan_joint", "l_shoulder_lift_joint", "l_upper_arm_roll_joint", "l_elbow_flex_joint",
