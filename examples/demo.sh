@@ -17,13 +17,15 @@ $DLROBO grasp detect --rgb plugins/grasp/models/sample_rgb.png --depth plugins/g
   --background plugins/grasp/models/sample_background.png --png "$OUT/grasp_detect.png" --json "$OUT/grasp_detect.json"
 
 echo "== grasp: score maps of Baxter's two gripper settings (Fig. 2.10): the detector constrained to each"
-for setting in baxter-wide baxter-thin; do
+for setting in wide thin; do
   $DLROBO grasp detect --rgb plugins/grasp/models/sample_rgb.png --depth plugins/grasp/models/sample_depth.png \
-    --background plugins/grasp/models/sample_background.png --gripper "$setting" --score-map "$OUT/grasp_scores_$setting.png"
+    --background plugins/grasp/models/sample_background.png --robot baxter --setting "$setting" \
+    --score-map "$OUT/grasp_scores_baxter-$setting.png"
 done
 
-echo "== grasp: the simulated PR2 executes detected grasps on objects new to the detector (sec. 2.8's protocol)"
-$DLROBO grasp run --robot pr2 --trials 3 --distinct 3 --json "$OUT/grasp_run.json"
+echo "== grasp: the articulated PR2 executes detected grasps on objects new to the detector (sec. 2.8's protocol);"
+echo "   its first trial as a picture strip and an MP4 (head camera, closing, lifted)"
+$DLROBO grasp run --robot pr2 --trials 3 --distinct 3 --json "$OUT/grasp_run.json" --film "$OUT"
 
 echo "== avoid: obstacle map of a shipped frame, belief propagation as spiking neurons on the chip emulator"
 $DLROBO avoid detect plugins/avoid/models/sample_frame.png --compute neurochip --png "$OUT/avoid_detect.png" --json "$OUT/avoid_detect.json"

@@ -9,6 +9,8 @@ from typing import Any
 import typer
 
 from dlrobo.backend import Backend
+from dlrobo.capabilities import Vehicle
+from dlrobo.errors import NotBuiltError
 from dlrobo.task import Task
 from dlrobo.testing import FakeBackend
 
@@ -57,9 +59,16 @@ class EchoTask(Task):
         return app
 
 
-class VehicleBackend(Backend):
+class VehicleBackend(Backend, Vehicle):
+    """Declares a vehicle and has its protocol's members, but flies nowhere."""
+
     kind = "aerial_vehicle"
     capabilities = frozenset({"mavlink_vehicle"})
+    camera_model = MappingProxyType({"width": 32, "height": 24, "fov_x_rad": 1.0, "pitch_rad": 0.0})
+    link_errors = image_retries = 0
+
+    def fly_to(self, target):
+        raise NotBuiltError("this fake vehicle does not fly")
 
 
 def task_ep(name: str, target: Any = EchoTask, dist: str = "dist-a") -> FakeEntryPoint:

@@ -134,7 +134,7 @@ def test_unexpected_exception_is_one_line_without_debug_and_a_traceback_with_it(
 
 
 def test_usage_errors_keep_exit_code_2(real_app):
-    result = runner.invoke(real_app, ["grasp", "detect", "--gripper", "octopus"])
+    result = runner.invoke(real_app, ["grasp", "detect", "--octopus"])
     assert result.exit_code == 2
 
 

@@ -106,3 +106,18 @@ def test_without_a_terminal_a_role_no_one_fills_is_a_clear_error():
         if not sys.stdin.isatty():
             with pytest.raises(IncompatibleBackendError, match="TabletopExperimenter"):
                 experimenter_for(robot, TabletopExperimenter)
+
+
+def test_a_backend_that_declares_what_it_lacks_is_refused_before_anything_starts():
+    from dlrobo.backend import Backend
+    from dlrobo.compose import resolve_backend
+    from dlrobo.plugins import discover
+    from tests.fakes import backend_ep
+
+    class Hollow(Backend):  # says it grasps, has nothing to grasp with
+        kind = "manipulator"
+        capabilities = frozenset({"rgbd_camera", "parallel_gripper"})
+
+    registry = discover([backend_ep("hollow", Hollow)], env={})
+    with pytest.raises(IncompatibleBackendError, match=r"declares parallel_gripper but lacks grasp, gripper_settings"):
+        resolve_backend("hollow", ("rgbd_camera", "parallel_gripper"), command="dlrobo grasp run", registry=registry)

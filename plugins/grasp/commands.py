@@ -139,7 +139,7 @@ def detect(
     rgb_path: Path,
     depth_path: Path,
     background: Path | None,
-    gripper: str,
+    gripper: tuple[str, tuple[float, float]],
     model: Path,
     json_out: Path | None,
     png: Path | None,
@@ -150,7 +150,8 @@ def detect(
     steps, 10-90 px sizes), so a frame of another width is searched rescaled to 640 px (depth by nearest
     neighbour, so missing returns stay missing) and the rectangle is given in the frame's own pixels. The
     focal length (of the frame as given) converts the gripper's opening in metres to pixels and scales the
-    normals; without one, a Kinect's field of view (FOCAL_PX at 640 px) is assumed."""
+    normals; without one, a Kinect's field of view (FOCAL_PX at 640 px) is assumed. `gripper`: (its name, the
+    (smallest, largest) opening in metres its setting spans)."""
     import cv2  # noqa: PLC0415
 
     pair = DetectorPair.load(model)
@@ -176,7 +177,7 @@ def detect(
         work_rgb = cv2.resize(rgb, size, interpolation=colour)
         work_depth = cv2.resize(depth, size, interpolation=cv2.INTER_NEAREST)
         work_bg = None if bg is None else cv2.resize(bg, size, interpolation=colour)
-    rows = candidates(object_mask(work_rgb, work_bg, work_depth), work_depth, focal_px * scale, gripper)
+    rows = candidates(object_mask(work_rgb, work_bg, work_depth), work_depth, focal_px * scale, gripper[1])
     det = detect_two_stage(pair.small, pair.large, pair.scaler, work_rgb, work_depth, rows, focal_px * scale)
     seconds = time.perf_counter() - start
     r = GraspRectangle(det.rectangle.corners / scale)
@@ -189,7 +190,7 @@ def detect(
         "probability": det.probability,
         "candidates": int(len(rows)),
         "seconds": seconds,
-        "gripper": gripper,
+        "gripper": gripper[0],
         "focal_px": focal_px,
         "searched_size": [work_rgb.shape[1], work_rgb.shape[0]],
     }
@@ -207,7 +208,7 @@ def detect(
             odds = np.log(np.maximum(best, 1e-6)) - np.log(np.maximum(1.0 - best, 1e-6))
             img[..., channel] = np.maximum(img[..., channel], 255 * np.clip(odds / 10.0, 0.0, 1.0) * (best > 0))
         img = _draw_grasp(np.ascontiguousarray(img.astype(np.uint8)), r, (0, 255, 255))
-        label = f"{gripper}: best first-pass log-odds by plate centre (red left, blue right, 0..10)"
+        label = f"{gripper[0]}: best first-pass log-odds by plate centre (red left, blue right, 0..10)"
         cv2.putText(img, label, (8, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
         atomic_write_bytes(score_map, encode_png(img))
     print(
@@ -334,14 +335,26 @@ def _floating_figures(path: Path) -> dict | None:
 
 
 def run_robot(robot, robot_name: str, model: Path, trials: int, objects: int, seed: int, json_out: Path | None,
-              results: Path | None, approach: str = "top-down") -> dict:  # fmt: skip
-    """Sec. 2.8 on a connected simulated robot: grasp trials with the detector, a summary and its files."""
+              results: Path | None, approach: str = "top-down", film: Path | None = None) -> dict:  # fmt: skip
+    """Sec. 2.8 on a connected simulated robot: grasp trials with the detector, a summary and its files;
+    with `film`, the first trial that got to the close as a picture strip and an MP4 in that directory."""
     from dlrobo_grasp.robot import run_trials, summary  # noqa: PLC0415
 
     pair = DetectorPair.load(model)
     start = time.perf_counter()
+    filmed: dict | None = {} if film is not None else None
     done, frames = run_trials(robot, pair, robot_name, trials, objects, seed, log=console.print, keep_frames=6,
-                              approach=approach)  # fmt: skip
+                              approach=approach, film=filmed)  # fmt: skip
+    if film is not None:
+        from dlrobo_grasp.report import trial_strip_png, write_mp4  # noqa: PLC0415
+
+        if not filmed:
+            console.print("no trial got to the close: nothing filmed")
+        else:
+            stem = Path(film) / f"grasp-{robot_name}-trial"
+            strip = atomic_write_bytes(stem.with_suffix(".png"), trial_strip_png(filmed, robot_name))
+            movie = write_mp4(stem.with_suffix(".mp4"), filmed["film"])
+            console.print(f"wrote {strip} and {movie} ({len(filmed['film'])} frames)")
     shown = model.resolve().relative_to(Path.cwd()) if model.resolve().is_relative_to(Path.cwd()) else model
     result = {**summary(done, robot_name, robot.model or "unspecified"), "seed": seed, "objects": objects,
               "model": str(shown), "approach": approach, "seconds": time.perf_counter() - start,

@@ -12,16 +12,10 @@ from typing import Annotated
 
 import typer
 
-from dlrobo.compose import open_backend, registry_of
+from dlrobo.compose import open_backend, registry_of, resolve_backend
+from dlrobo.errors import BadInputError
 from dlrobo.task import Task, finite
 from dlrobo.workers import RAY_HELP, Pool
-
-
-class Gripper(StrEnum):
-    pr2 = "pr2"
-    baxter_wide = "baxter-wide"
-    baxter_thin = "baxter-thin"
-
 
 OBJECTS_HELP = (
     "A directory of meshes (OBJ, STL, PLY, GLB; metres; one object a file) instead of the procedural library."
@@ -113,13 +107,17 @@ class GraspTask(Task):
 
         @app.command("detect")
         def detect(
+            ctx: typer.Context,
             rgb: Annotated[Path, typer.Option(help="Colour image (PNG).")],
             depth: Annotated[
                 Path,
                 typer.Option(help="Depth: 16-bit PNG in mm, float TIFF in m, or a Cornell point cloud (pcdNNNN.txt)."),
             ],
             background: Annotated[Path | None, typer.Option(help="Background image for subtraction.")] = None,
-            gripper: Annotated[Gripper, typer.Option(help="Gripper whose opening limits the search.")] = Gripper.pr2,
+            robot: Annotated[str, typer.Option(help="Robot whose gripper setting limits the search.")] = "pr2",
+            setting: Annotated[
+                str | None, typer.Option(help="Its gripper setting (default: its first, e.g. baxter: wide, thin).")
+            ] = None,
             json_out: Annotated[Path | None, typer.Option("--json", help="Write the detection as JSON.")] = None,
             png: Annotated[Path | None, typer.Option(help="Write the frame with the grasp drawn on it.")] = None,
             model: Annotated[Path | None, typer.Option(help="Detector pair (default: the one shipped).")] = None,
@@ -137,8 +135,16 @@ class GraspTask(Task):
             """Detect the best grasp rectangle in one RGB-D frame (two-stage cascade)."""
             from dlrobo_grasp.commands import detect as run_detection  # noqa: PLC0415
 
+            robot_class = resolve_backend(robot, ("parallel_gripper",), command="dlrobo grasp detect",
+                                          registry=registry_of(ctx))  # fmt: skip
+            declared = robot_class.gripper_settings  # declared by the class: nothing is connected
+            chosen = setting or next(iter(declared))
+            if chosen not in declared:
+                raise BadInputError(f"{robot} has the gripper settings {', '.join(declared)}, not {chosen!r}")
+            widest, closed = declared[chosen]
             detector = model or SHIPPED_DETECTOR
-            run_detection(rgb, depth, background, gripper.value, detector, json_out, png, score_map, focal_px)
+            run_detection(rgb, depth, background, (f"{robot} {chosen}", (closed, widest)), detector, json_out, png,
+                          score_map, focal_px)  # fmt: skip
 
         @app.command("eval")
         def evaluate(
@@ -191,6 +197,10 @@ class GraspTask(Task):
             results: Annotated[
                 Path | None, typer.Option(help="Write grasp-robot-<robot>.{md,json,png} into this directory.")
             ] = None,
+            film: Annotated[
+                Path | None,
+                typer.Option(help="Write the first trial as a picture strip and an MP4 into this directory."),
+            ] = None,
         ) -> None:
             """Detect and execute grasps with a simulated robot (sec. 2.8's protocol)."""
             from dlrobo_grasp.commands import run_robot  # noqa: PLC0415
@@ -200,6 +210,6 @@ class GraspTask(Task):
                                    **shelf)  # fmt: skip
             with backend:
                 run_robot(backend, robot, model or SHIPPED_DETECTOR, trials, distinct, seed, json_out, results,
-                          approach)  # fmt: skip
+                          approach, film)  # fmt: skip
 
         return app

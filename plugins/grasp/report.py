@@ -305,17 +305,11 @@ def _robot_md(result: dict) -> str:
 
 def robot_png(frames: list) -> bytes:
     """Executed detections: each frame zoomed on its rectangle, green when the object was held."""
-    import cv2  # noqa: PLC0415
-
     fig, axes = _panels(6.0)
     for ax, (rgb, trial) in zip(axes, frames, strict=False):
-        img = np.ascontiguousarray(rgb.copy())
+        img = _drawn(rgb, trial)
         if trial.rectangle is not None:
             pts = np.array(trial.rectangle, np.int32)
-            colour = (0, 200, 0) if trial.held else (220, 0, 0)
-            cv2.polylines(img, [pts], True, colour, 2)
-            cv2.line(img, tuple(pts[1]), tuple(pts[2]), (255, 200, 0), 2)  # the plates
-            cv2.line(img, tuple(pts[3]), tuple(pts[0]), (255, 200, 0), 2)
             x0, y0 = np.maximum(pts.min(0) - 60, 0)
             x1, y1 = pts.max(0) + 60
             img = img[y0:y1, x0:x1]
@@ -323,6 +317,60 @@ def robot_png(frames: list) -> bytes:
         ax.set_title(f"{trial.name}: {'held' if trial.held else 'failed'} (p {trial.probability:.2f})", fontsize=8)
     fig.suptitle("Detections executed by the simulated robot (green: held, red: failed; plates yellow)", fontsize=9)
     return _png(fig)
+
+
+def _drawn(rgb: np.ndarray, trial) -> np.ndarray:
+    """The head-camera frame with the executed rectangle (green: held, red: failed; the plates yellow)."""
+    import cv2  # noqa: PLC0415
+
+    img = np.ascontiguousarray(rgb.copy())
+    if trial.rectangle is not None:
+        pts = np.array(trial.rectangle, np.int32)
+        cv2.polylines(img, [pts], True, (0, 200, 0) if trial.held else (220, 0, 0), 2)
+        cv2.line(img, tuple(pts[1]), tuple(pts[2]), (255, 200, 0), 2)
+        cv2.line(img, tuple(pts[3]), tuple(pts[0]), (255, 200, 0), 2)
+    return img
+
+
+def trial_strip_png(film: dict, robot: str) -> bytes:
+    """One filmed trial as a strip: the head-camera frame with the rectangle, the outside view at the close,
+    and after the lift."""
+    import matplotlib  # noqa: PLC0415
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt  # noqa: PLC0415
+
+    trial = film["trial"]
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.4))
+    panels = ((_drawn(film["frame"], trial), "head camera: the detected grasp"), (film["close"], "closing"),
+              (film["lift"], f"lifted 30 cm: {trial.cause}"))  # fmt: skip
+    for ax, (img, title) in zip(axes, panels, strict=True):
+        ax.imshow(img)
+        ax.set_title(title, fontsize=9)
+        ax.axis("off")
+    fig.suptitle(f"The simulated {robot} grasps the {trial.name} ({trial.category})", fontsize=10)
+    fig.tight_layout()
+    return _png(fig)
+
+
+def write_mp4(path: Path, frames: list[np.ndarray], fps: int = 20) -> Path:
+    """An H.264 MP4 of RGB frames (imageio-ffmpeg), written beside `path` and renamed over it."""
+    import imageio_ffmpeg  # noqa: PLC0415
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.tmp.mp4")
+    h, w = frames[0].shape[:2]
+    writer = imageio_ffmpeg.write_frames(str(tmp), (w, h), fps=fps, macro_block_size=8, quality=7,
+                                         ffmpeg_log_level="error")  # fmt: skip
+    writer.send(None)
+    try:
+        for frame in frames:
+            writer.send(np.ascontiguousarray(frame))
+    finally:
+        writer.close()
+    tmp.replace(path)
+    return path
 
 
 def write_robot(result: dict, frames: list, results: Path) -> list[Path]:

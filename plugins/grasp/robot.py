@@ -197,12 +197,15 @@ class Trial:
 
 def run_trials(robot, pair, robot_name: str, trials: int, objects: int, seed: int,
                log: Callable[[str], None] = print, keep_frames: int = 0, approach: str = "top-down",
-               experimenter=None) -> tuple[list[Trial], list]:  # fmt: skip
+               experimenter=None, film: dict | None = None) -> tuple[list[Trial], list]:  # fmt: skip
     """Run `trials` grasp trials over `objects` objects on a connected robot (an RGBDCamera and Grasper);
     returns the trials and up to `keep_frames` (frame, trial) pairs for pictures. The experimenter (the
     simulator's, else the person at the keyboard: `dlrobo.compose.experimenter_for`) places the objects and
     judges the outcomes. `approach` is how the detected grasps are executed (`grasp_command`); the
-    experimenter's hand-chosen grasps are top-down whatever it is, so the placements are the same for both."""
+    experimenter's hand-chosen grasps are top-down whatever it is, so the placements are the same for both.
+    `film`: a dict filled with the first trial that got to the close, filmed by the experimenter (its
+    `footage()`: outside views "close", "lift" and the "film" sequence) with the head-camera "frame"
+    and the "trial"."""
     from dlrobo.capabilities import TabletopExperimenter  # noqa: PLC0415
     from dlrobo.compose import experimenter_for  # noqa: PLC0415
     from dlrobo_grasp.detector import detect_two_stage  # noqa: PLC0415
@@ -212,6 +215,10 @@ def run_trials(robot, pair, robot_name: str, trials: int, objects: int, seed: in
     if approach not in APPROACHES:
         raise BadInputError(f"--approach must be one of {', '.join(APPROACHES)}, got {approach!r}")
     lab = experimenter or experimenter_for(robot, TabletopExperimenter)
+    if film is not None:
+        if not callable(getattr(lab, "film", None)):
+            raise BadInputError("this robot's experimenter cannot film the trials (a simulator's can)")
+        lab.film(True)
     rng = np.random.default_rng([seed, 28])
     settings = settings_of(robot)
     catalogue = lab.catalogue()
@@ -274,6 +281,11 @@ def run_trials(robot, pair, robot_name: str, trials: int, objects: int, seed: in
         done.append(trial)
         if len(frames) < keep_frames:
             frames.append((frame.rgb, trial))
+        if film is not None and not film:
+            footage = lab.footage()
+            if footage:
+                film.update(footage, frame=frame.rgb, trial=trial)
+                lab.film(False)
         extra = "".join(f", {v}" for v in (trial.setting, trial.cause, trial.note) if v)
         verdict = "held" if trial.held else "failed"
         log(f"trial {number + 1}/{trials}: {obj['name']} ({obj['category']}) {verdict}{extra}")

@@ -204,6 +204,7 @@ class Arm:
         self.trace: list[tuple[float, np.ndarray, np.ndarray]] = []
         self.keep_trace = False
         self.watch: Callable[[], bool] | None = None  # asked every step of a motion; True stops it
+        self.recorder: Callable[[], None] | None = None  # called after every step (filming)
 
     @property
     def dt(self) -> float:
@@ -244,6 +245,8 @@ class Arm:
         self.time_s += self.dt
         if self.keep_trace:
             self.trace.append((self.time_s, self.arm_targets(), self.arm_angles()))
+        if self.recorder is not None:
+            self.recorder()
 
     def hold(self, seconds: float) -> bool:
         for _ in range(max(1, round(seconds / self.dt))):

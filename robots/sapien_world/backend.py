@@ -189,3 +189,21 @@ class TableExperimenter:
 
     def judge(self, outcome: GraspOutcome) -> str:
         return outcome.cause or ("held" if outcome.held else "dropped")
+
+    def film(self, on: bool = True) -> None:
+        """Film the grasps from beside the table (an outside camera, as the thesis's videos were taken)."""
+        self.backend.keep_snapshots = on
+
+    def footage(self) -> dict[str, Any]:
+        """The latest filmed grasp: outside views "close" and "lift" (RGB arrays) and "film" (their sequence,
+        20 frames a second); empty when it was not filmed or never got to the close."""
+        backend = self.backend
+        run, s = backend.last_run, backend._scene
+        if run is None or not run.snapshots or "lift" not in run.snapshots:
+            return {}
+        shots = {"close": run.snapshots["close"], "lift": run.snapshots["lift"], "film": run.snapshots["film"]}
+
+        def view(qpos, pose):
+            return backend.world.outside_view(qpos, s["spec"], s["placement"], pose)
+
+        return {"close": view(*shots["close"]), "lift": view(*shots["lift"]), "film": [view(*f) for f in shots["film"]]}

@@ -88,6 +88,7 @@ class HandCamera:
 
 
 SERVO_STEPS = 4  # visual-servoing corrections at most
+FILM_EVERY = 25  # physics steps between the frames of a filmed grasp (20 per second at 500 Hz)
 HOVER_STEP = 10  # the servo runs this many cm into the 14 cm drive: the fingertips still above the object
 SERVO_DONE_M = 0.003  # stop correcting once the hand camera puts the hand this close
 SERVO_RADIUS_M = 0.07  # the part of the object both cameras' centroids are taken over, around the grasp point
@@ -337,6 +338,14 @@ class RobotTable:
             return GraspRun("unreachable", [])
         arm.keep_trace = True
         arm.watch = _table_watch(scene, arm)
+        film: list = []
+        if snapshots:  # every FILM_EVERY steps: the joints and the object, for an outside view
+
+            def record() -> None:
+                if len(arm.trace) % FILM_EVERY == 0:
+                    film.append((np.asarray(arm.robot.get_qpos(), float), obj.get_pose().to_transformation_matrix()))
+
+            arm.recorder = record
         start_z = float(obj.get_pose().p[2])
         if not arm.move_to(pre_angles) or not arm.hold(0.3):
             return GraspRun("collision", arm.trace)
@@ -370,6 +379,7 @@ class RobotTable:
         arm.hold(HOLD_S)
         if snapshots:
             shots["lift"] = (np.asarray(arm.robot.get_qpos(), float), obj.get_pose().to_transformation_matrix())
+            shots["film"] = film
         held = float(obj.get_pose().p[2]) - start_z > HELD_RISE_M
         return GraspRun("held" if held else "dropped", arm.trace, error, shots, servoed, steps, miss)
 
