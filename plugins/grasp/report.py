@@ -270,9 +270,10 @@ def _robot_md(result: dict) -> str:
         + {"top-down": "straight down.", "normal": "against the surface normal."}[result.get("approach", "top-down")],
         "Objects",
         "from another draw of the procedural library than the training data (new to the detector).",
-        "A placement counts only if one of up to 48 hand-chosen grasps holds (the thesis placed objects",
-        "so that a viable grasp existed); a trial redraws up to 5 placements, else it is left out as not",
-        "graspable, as the thesis left out 5 of its 35 objects.",
+        "A placement counts only if one of up to 48 hand-chosen grasps holds when the experimenter tries",
+        "it (in simulation with the dataset labeller's floating gripper; the thesis placed objects so that a",
+        "viable grasp existed); a trial redraws up to 5 placements, else it is left out as not graspable,",
+        "as the thesis left out 5 of its 35 objects.",
         f"{result['trials']} counted trials over {result['objects']} objects ({result['not_graspable']} left out "
         f"as not graspable), seed {result['seed']}; detector `{result['model']}`.",
         "",

@@ -68,7 +68,7 @@ def _description(setting: str):
     return urdf, gaps, values, tip_reach(urdf, TIPS, "left_gripper", axis=2)
 
 
-def arm_spec(setting: str):
+def arm_spec(setting: str, joint_friction: float = ARM_JOINT_FRICTION):
     from dlrobo_sapien.arm import ArmSpec  # noqa: PLC0415
 
     urdf, gaps, values, _ = _description(setting)
@@ -80,7 +80,7 @@ def arm_spec(setting: str):
         urdf=urdf, arm_joints=LEFT_ARM, tool_link="left_gripper", tool_from_grasp=TOOL_FROM_GRASP,
         home=dict(zip(LEFT_ARM, START, strict=True)), fingers=fingers, stiffness=ARM_STIFFNESS,
         damping=ARM_DAMPING, tip_links=TIPS, finger_stiffness=2e3, finger_damping=20.0, finger_force_limit=20.0,
-        max_joint_speed=0.8, joint_friction=ARM_JOINT_FRICTION,
+        max_joint_speed=0.8, joint_friction=joint_friction,
     )  # fmt: skip
 
 
@@ -97,7 +97,7 @@ class BaxterBackend(SapienTabletopBackend):
         top = FLOOR_Z + TABLE_TOP_M
         workspace = np.array([*WORKSPACE_XY, top])
         table = Table(top, (WORKSPACE_XY[0] + 0.1, WORKSPACE_XY[1] - 0.1), (0.3, 0.45), floor_z=FLOOR_Z)
-        rt = RobotTable(arm_spec(setting), table, workspace, "head", np.eye(4), tip_reach_m=_description(setting)[3])
+        rt = RobotTable(arm_spec(setting, self._friction()), table, workspace, "head", np.eye(4), tip_reach_m=_description(setting)[3])
         rt.stow(STOW_TOOL_AT, TOP_DOWN_GRASP)
         aim_camera(rt, "head_pan", np.array([0.0, 0.0, CAMERA_HEIGHT_M + FLOOR_Z]), workspace)
         if self.options.get("servo", False):  # measured to hurt here (docs/notes/grasp.md): off by default
@@ -106,4 +106,8 @@ class BaxterBackend(SapienTabletopBackend):
 
     def _select_gripper(self, setting: str) -> None:
         super()._select_gripper(setting)
-        self.world.use(arm_spec(setting), _description(setting)[3])
+        self.world.use(arm_spec(setting, self._friction()), _description(setting)[3])
+
+    def _friction(self) -> float:
+        """The arm joints' friction: options `joint_friction` (default ARM_JOINT_FRICTION; 0 a stiff arm)."""
+        return float(self.options.get("joint_friction", ARM_JOINT_FRICTION))
