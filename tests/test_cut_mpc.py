@@ -124,6 +124,9 @@ class PointMassKnife:
     def end_effector_state(self):
         return EndEffectorState(Pose(self.p.copy(), np.array([1.0, 0, 0, 0])), self.v.copy(), np.zeros(3), self.t)
 
+    def experimenter(self):
+        return None  # no simulator behind it: nobody knows how deep the item is cut
+
 
 def test_two_process_lockstep_control_is_reproducible_and_within_the_limits(tmp_path):
     from dlrobo_cut.training import save_model

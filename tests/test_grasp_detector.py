@@ -204,8 +204,9 @@ def test_a_frame_of_another_width_is_searched_at_640_px_and_answered_in_its_own_
             str(dst), cv2.resize(cv2.imread(str(src), flags), None, fx=2, fy=2, interpolation=cv2.INTER_NEAREST)
         )
     shown = tmp_path / "grasp.png"
-    native = detect(rgb, depth, None, "pr2", SHIPPED_DETECTOR, None, None)
-    doubled = detect(big_rgb, big_depth, None, "pr2", SHIPPED_DETECTOR, None, shown)
+    pr2 = ("pr2 standard", (0.0, 0.08))
+    native = detect(rgb, depth, None, pr2, SHIPPED_DETECTOR, None, None)
+    doubled = detect(big_rgb, big_depth, None, pr2, SHIPPED_DETECTOR, None, shown)
     # area averaging and nearest-neighbour sampling undo the enlargement exactly: the same search, twice the pixels
     assert doubled["searched_size"] == [640, 480] and doubled["focal_px"] == 2 * native["focal_px"] == 1160.0
     assert doubled["candidates"] == native["candidates"]
