@@ -41,6 +41,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--robots", nargs="+", default=["pr2", "baxter"])
     parser.add_argument("--trials", type=int, default=10)
+    parser.add_argument("--distinct", type=int, default=3, help="objects (the thesis: 30 for 100 trials)")
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
     registry = discover(env={})
@@ -53,7 +54,7 @@ def main() -> None:
             physics = steps_per_second(robot)
             run_trials(robot, pair, name, 1, 1, seed=99, log=lambda s: None)  # warm-up
             start = time.perf_counter()
-            done, _ = run_trials(robot, pair, name, args.trials, args.trials, seed=7, log=lambda s: None)
+            done, _ = run_trials(robot, pair, name, args.trials, args.distinct, seed=7, log=lambda s: None)
             per_trial = (time.perf_counter() - start) / args.trials
             lab = robot.experimenter()
             lab.place(0, 0.0, 0.0, 0.0)
@@ -71,7 +72,8 @@ def main() -> None:
         r = report[name]
         print(f"{name}: {r['steps_per_s']:.0f} physics steps/s ({r['real_time_factor']:.2f}x real time); "
               f"one grasp execution {r['grasp_execution_s']:.2f} s; one trial {r['trial_s']:.2f} s "
-              f"({r['trial_vs_goal']:.2f} of the {GOAL_S:.0f} s goal, {args.trials} trials)")  # fmt: skip
+              f"({r['trial_vs_goal']:.2f} of the {GOAL_S:.0f} s goal; {args.trials} trials, "
+              f"{args.distinct} objects)")  # fmt: skip
     if args.json:
         args.json.write_text(json.dumps(report, indent=2))
 

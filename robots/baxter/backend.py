@@ -97,7 +97,14 @@ class BaxterBackend(SapienTabletopBackend):
         top = FLOOR_Z + TABLE_TOP_M
         workspace = np.array([*WORKSPACE_XY, top])
         table = Table(top, (WORKSPACE_XY[0] + 0.1, WORKSPACE_XY[1] - 0.1), (0.3, 0.45), floor_z=FLOOR_Z)
-        rt = RobotTable(arm_spec(setting, self._friction()), table, workspace, "head", np.eye(4), tip_reach_m=_description(setting)[3])
+        rt = RobotTable(
+            arm_spec(setting, self._friction()),
+            table,
+            workspace,
+            "head",
+            np.eye(4),
+            tip_reach_m=_description(setting)[3],
+        )
         rt.stow(STOW_TOOL_AT, TOP_DOWN_GRASP)
         aim_camera(rt, "head_pan", np.array([0.0, 0.0, CAMERA_HEIGHT_M + FLOOR_Z]), workspace)
         if self.options.get("servo", False):  # measured to hurt here (docs/notes/grasp.md): off by default

@@ -183,8 +183,20 @@ class TableExperimenter:
         return any(self._holds(c, setting) for c, _ in zip(commands, range(HAND_GRASPS), strict=False))
 
     def setting_for(self, object_id: int, tries: Mapping[str, Iterable[GraspCommand]]) -> str:
-        holds = {s: sum(self._holds(c, s) for c, _ in zip(commands, range(HAND_GRASPS), strict=False))
-                 for s, commands in tries.items()}  # fmt: skip
+        """The setting under which more of up to HAND_GRASPS hand-chosen grasps hold (a tie: the first
+        declared). The settings' grasps are tried in turn, and the count stops once the rest could not
+        change the answer (the same answer as counting them all)."""
+        pending = {s: list(zip(commands, range(HAND_GRASPS), strict=False)) for s, commands in tries.items()}
+        holds = dict.fromkeys(pending, 0)
+        order = [s for s in self.backend.gripper_settings if s in pending]
+        while any(pending.values()):
+            for s in order:
+                if pending[s]:
+                    holds[s] += self._holds(pending[s].pop(0)[0], s)
+            best = max(order, key=lambda s: holds[s])  # the first declared among equals
+            if all(holds[s] + len(pending[s]) < holds[best] or (holds[s] + len(pending[s]) == holds[best]
+                   and order.index(best) < order.index(s)) for s in order if s != best):  # fmt: skip
+                break
         return max(self.backend.gripper_settings, key=lambda s: holds.get(s, -1))
 
     def judge(self, outcome: GraspOutcome) -> str:

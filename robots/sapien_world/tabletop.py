@@ -125,7 +125,8 @@ class RobotTable:
         self._hand_calibration: dict = {}  # finger joints -> (own pixels, table colour)
 
     def attach_hand_camera(self, hand: HandCamera) -> None:
-        """Mount a hand camera: from then on every grasp is corrected by visual servoing (`execute`)."""
+        """Mount a hand camera: from then on every grasp is corrected by visual servoing on the way down
+        (`execute`)."""
         self.hand = hand
         fov_y = 2.0 * np.arctan(np.tan(hand.fov_x_rad / 2) * hand.height / hand.width)
         self._hand_camera = self.scene.add_camera("hand", hand.width, hand.height, fov_y, 0.02, 5.0)
@@ -161,11 +162,11 @@ class RobotTable:
 
     def _servo(self, arm: Arm, spec: ObjectSpec, placement: Placement, obj, pre: np.ndarray, pre_angles, tool,
                centroid, grasp_xy: np.ndarray) -> tuple[np.ndarray, int]:  # fmt: skip
-        """Visual servoing at the pre-grasp (thesis sec. 2.8, Baxter): segment the object by colour in the hand
-        camera, back-project it from where the robot believes its hand is (the commanded joint angles), and
-        shift the hand by the difference between the centroid of its part within SERVO_RADIUS_M of the grasp
-        point and where the head camera saw that part (`centroid`), until within SERVO_DONE_M. Returns (the
-        correction applied, steps)."""
+        """Visual servoing (thesis sec. 2.8, Baxter) with the hand at `pre` (joint angles `pre_angles`): segment
+        the object by colour in the hand camera, back-project it from where the hand should be, and shift the
+        hand by the difference between the centroid of its part within SERVO_RADIUS_M of the grasp point and
+        where the head camera saw that part (`centroid`), integrating, until within SERVO_DONE_M. Returns
+        (the correction applied, steps)."""
         shift, steps = np.zeros(3), 0
         for steps in range(1, SERVO_STEPS + 1):  # noqa: B007 - the count is returned
             qpos = np.asarray(arm.robot.get_qpos(), float)
@@ -315,7 +316,8 @@ class RobotTable:
                 centroid: np.ndarray | None = None) -> GraspRun:  # fmt: skip
         """Sec. 2.8's grasp of the object: `end` is where the fingertips stop, `rotation` the grasp frame (x
         along the opening axis, z back along the approach). With a hand camera and `centroid` (where the head
-        camera saw the object, robot frame) the pre-grasp is corrected by visual servoing first."""
+        camera saw the object, robot frame) the drive stops HOVER_STEP cm in for visual servoing, and the rest
+        of the path is shifted by its correction."""
         scene, arm, obj = self.new_trial(spec, placement, opening_m)
         tool_r = rotation @ self.spec.tool_from_grasp
         approach = np.asarray(approach, float) / np.linalg.norm(approach)
