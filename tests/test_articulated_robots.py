@@ -77,3 +77,25 @@ def test_an_unreachable_grasp_is_reported_and_nothing_moves():
         assert not outcome.held and outcome.cause == "unreachable" and backend.last_run.trace == []
     finally:
         backend.close()
+
+
+@pytest.mark.sapien
+def test_baxter_servos_with_its_hand_camera_when_asked():
+    from dlrobo.plugins import discover
+    from tests.test_grasp_robot import _marker_grasp
+
+    registry = discover(env={})
+    with registry.create(registry.backends["baxter"], servo=True) as baxter:
+        lab, _, command = _marker_grasp(baxter)
+        baxter.select_gripper("thin")
+        outcome = baxter.grasp(command)
+        (own, table), *_ = baxter.world._hand_calibration.values()  # its look at the bare table, fingers open
+        assert table.min() > 150 and 0.0 < own.mean() < 0.5  # the white table; some pixels are its own fingers
+        run = baxter.last_run
+        # the compliant arm stops short of the pre-grasp; the hand camera saw the marker and corrected
+        assert 0.002 < run.pre_grasp_error_m < 0.025
+        assert 1 <= run.servo_steps <= 4 and run.servo_error_m is not None
+        assert lab.judge(outcome) in ("held", "dropped")
+    with registry.create(registry.backends["baxter"]) as baxter:  # off by default (docs/notes/grasp.md)
+        baxter.capture_rgbd()
+        assert baxter.world.hand is None
