@@ -157,7 +157,7 @@ def test_bp_family_example_compares_bp_settings_with_the_local_curve(avoid_tiny,
 
     import numpy as np
 
-    script = Path(__file__).resolve().parents[1] / "examples" / "avoid_bp_family.py"
+    script = Path(__file__).resolve().parents[1] / "studies" / "avoid_bp_family.py"
     out = tmp_path / "family.json"
     done = subprocess.run([sys.executable, str(script), str(avoid_tiny), "--json", str(out)],
                           capture_output=True, text=True, timeout=600)  # fmt: skip
@@ -203,7 +203,7 @@ def test_cell_feature_probe_sees_only_its_region_and_runs_the_pipeline(avoid_tin
 
     from dlrobo_avoid.features import region_features
 
-    script = Path(__file__).resolve().parents[1] / "examples" / "avoid_cell_features.py"
+    script = Path(__file__).resolve().parents[1] / "studies" / "avoid_cell_features.py"
     sys.path.insert(0, str(script.parent))
     try:
         from avoid_cell_features import cell_features

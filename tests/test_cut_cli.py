@@ -137,7 +137,7 @@ def test_a_float_option_that_is_not_finite_is_a_usage_error(app, args):
 
 
 def test_replay_example_drives_the_station_with_the_recorded_forces(cuts_tiny, tmp_path):
-    script = Path(__file__).resolve().parents[1] / "examples" / "cut_replay.py"
+    script = Path(__file__).resolve().parents[1] / "studies" / "cut_replay.py"
     out = tmp_path / "replay.json"
     done = subprocess.run([sys.executable, str(script), str(cuts_tiny), "--cuts", "3", "--json", str(out)],
                           capture_output=True, text=True, timeout=600)  # fmt: skip
@@ -151,7 +151,7 @@ def test_replay_example_drives_the_station_with_the_recorded_forces(cuts_tiny, t
 
 
 def test_optimiser_probe_example_trains_on_the_eval_split(cuts_tiny, tmp_path):
-    script = Path(__file__).resolve().parents[1] / "examples" / "cut_optimiser_probe.py"
+    script = Path(__file__).resolve().parents[1] / "studies" / "cut_optimiser_probe.py"
     out = tmp_path / "probe.json"
     done = subprocess.run([sys.executable, str(script), str(cuts_tiny), "--epochs", "10", "--hidden", "16",
                            "--json", str(out)], capture_output=True, text=True, timeout=600)  # fmt: skip
@@ -166,7 +166,7 @@ def test_optimiser_probe_example_trains_on_the_eval_split(cuts_tiny, tmp_path):
 
 
 def test_optimiser_probe_example_with_the_material_oracle(cuts_tiny, tmp_path):
-    script = Path(__file__).resolve().parents[1] / "examples" / "cut_optimiser_probe.py"
+    script = Path(__file__).resolve().parents[1] / "studies" / "cut_optimiser_probe.py"
     curves = {}
     for material in ("blank", "true"):
         out = tmp_path / f"{material}.json"

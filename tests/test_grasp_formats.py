@@ -201,7 +201,7 @@ def test_the_missing_depth_probe_removes_depth_in_seeded_blobs_from_the_cases(tm
     import sys
     from pathlib import Path
 
-    script = Path(__file__).resolve().parents[1] / "examples"
+    script = Path(__file__).resolve().parents[1] / "studies"
     sys.path.insert(0, str(script))
     try:
         from grasp_missing_depth import holes, load_holed, projector_shadow, visible_depth

@@ -44,6 +44,16 @@ def test_an_installed_third_party_robot_runs_grasp_run_unmodified(tmp_path):
     assert doc["trials"] + doc["not_graspable"] == 4 and sum(doc["causes"].values()) == doc["trials"]
     assert {r["setting"] for r in doc["rows"]} <= {"wide", "narrow", ""}
     assert doc["success"] >= 0.5  # the detector finds grasps across boxes it never saw
+    # examples/compose.py composes the grasp task with it through the public API, as a user would
+    import os
+    import subprocess
+
+    env = {**os.environ, "PYTHONPATH": str(target)}
+    script = ROOT / "examples" / "compose.py"
+    ran = subprocess.run([sys.executable, str(script), "--robot", "boxbot", "--trials", "2"], capture_output=True,
+                         text=True, env=env, timeout=300)  # fmt: skip
+    assert ran.returncode == 0, ran.stderr
+    assert re.search(r"boxbot: \d+% of \d grasps held", ran.stdout)
 
 
 class RealBoxBot(BoxBot):

@@ -1,6 +1,6 @@
 """How predictable are recorded cuts from what a dynamics model is given? The simulator as the oracle.
 
-    python examples/cut_replay.py [DATA] [--cuts 24] [--seed 0] [--json J]
+    python studies/cut_replay.py [DATA] [--cuts 24] [--seed 0] [--json J]
 
 Replays recorded cuts open loop on the PR2 cutting station: the same material, knife and item, driven by
 the recorded 100 Hz forces (each 10 ms mean held for its ten 1 ms control steps). While the replay still
@@ -53,7 +53,7 @@ def main() -> int:
         print(f"no cuts in {args.data / 'cuts'}", file=sys.stderr)
         return 2
     try:
-        backend = open_backend("pr2", ("force_control",), command="examples/cut_replay.py")
+        backend = open_backend("pr2", ("force_control",), command="studies/cut_replay.py")
         backend.connect()
     except DlroboError as exc:
         print(exc, file=sys.stderr)

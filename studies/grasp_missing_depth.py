@@ -1,7 +1,7 @@
 """Does mask-based scaling, or the structured regulariser, pay off once depth is missing as often as in
 real Kinect frames?
 
-    python examples/grasp_missing_depth.py [DATA] [--images N] [--missing F [F ...]] [--iterations I]
+    python studies/grasp_missing_depth.py [DATA] [--images N] [--missing F [F ...]] [--iterations I]
                                            [--detect K] [--shadow] [--json J]
 
 On this project's renders the four regulariser variants of Table 2.3 recognise grasps equally well (0.81-0.82,

@@ -1,7 +1,7 @@
 """Does some belief-propagation setting lift the local classifier's precision-recall curve, or do they all
 only move the operating point along it?
 
-    python examples/avoid_bp_family.py [DATA] [--models M] [--json J] [--flip P]
+    python studies/avoid_bp_family.py [DATA] [--models M] [--json J] [--flip P]
 
 For each class's spatially varying, cardinality-110 model (as in the headline rows of Table 4.1), the
 float BP of eq. 4.12 in rate units is run to its fixed point from mu = 0 (as `dlrobo_avoid.bp.float_bp`):

@@ -1,7 +1,7 @@
 """Speed of the articulated robots (issue #30): physics steps per second with the control loop, seconds per
 grasp execution and per `grasp run` trial, after a warm-up; the goal is at most 5 s a trial on 2 cores.
 
-    .venv/bin/python examples/bench_robots.py [--robots pr2 baxter] [--trials 10] [--json out.json]
+    .venv/bin/python studies/bench_robots.py [--robots pr2 baxter] [--trials 10] [--json out.json]
 
 Steps per second are of one robot's physics scene at 500 Hz with its joint drives and gravity feed-forward
 (`Arm.step`), the real-time factor is simulated seconds per wall second; a trial is everything `grasp run`

@@ -1,6 +1,6 @@
 """Is BP's small gain on this data because the local features already see the neighbouring regions?
 
-    python examples/avoid_cell_features.py [DATA] [--features both|cell|neighbourhood] [--json J]
+    python studies/avoid_cell_features.py [DATA] [--features both|cell|neighbourhood] [--json J]
 
 Sec. 4.4.3 takes "the maximum and average of this absolute value over a local area"; `dlrobo_avoid.features`
 reads the local area as the 3x3 and 5x5 neighbourhoods of cells, so the local classifier sees up to 40 px

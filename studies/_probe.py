@@ -1,4 +1,4 @@
-"""The common ending of the probe scripts in examples/: run the study, print its Markdown, write its JSON."""
+"""The common ending of the probe scripts in studies/: run the study, print its Markdown, write its JSON."""
 
 import sys
 from collections.abc import Callable

@@ -1,6 +1,6 @@
 """Is a model's error at 0.5 s set by L-BFGS's budget, by its capacity or by the data? Train one with Adam.
 
-    python examples/cut_optimiser_probe.py [DATA] [--model recurrent|deepmpc] [--hidden 100] [--epochs 40]
+    python studies/cut_optimiser_probe.py [DATA] [--model recurrent|deepmpc] [--hidden 100] [--epochs 40]
                                            [--material none|blank|true] [--seed 0] [--json J]
 
 The same split, scaling and rollout loss as `dlrobo cut eval` (phase 3's chained error over the 0.5 s
