@@ -15,11 +15,12 @@ $(STAMP): pyproject.toml scripts/install-python.sh
 demo: install
 	@bash examples/demo.sh
 
-test: install
+test: lint
 	$(PY) -m pytest -q
 
 lint: install
 	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -56,7 +56,7 @@ class DlroboGroup(TyperGroup):
         except KeyboardInterrupt:
             stderr.print("interrupted")
             raise typer.Exit(130) from None
-        except Exception as exc:  # noqa: BLE001 - the one catch-all of the CLI
+        except Exception as exc:
             if _debug_requested(ctx):
                 raise
             if getattr(exc, "exit_code", None) is not None and type(exc).__module__.startswith("typer"):

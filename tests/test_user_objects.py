@@ -12,7 +12,7 @@ from dlrobo.errors import BadInputError
 from dlrobo.plugins import discover
 
 pytest.importorskip("coacd")
-from dlrobo_sapien.objects import load_mesh_objects  # noqa: E402
+from dlrobo_sapien.objects import load_mesh_objects
 
 
 @pytest.fixture

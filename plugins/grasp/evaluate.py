@@ -531,7 +531,7 @@ def search_image(image: cornell.CornellImage, rgb: np.ndarray, depth: np.ndarray
         bg = None if bgr is None else np.ascontiguousarray(bgr[..., ::-1])
     try:
         return candidates(object_mask(rgb, bg, depth), depth, FOCAL_PX)
-    except Exception:  # noqa: BLE001 - no object or no fitting candidate
+    except Exception:
         return None
 
 

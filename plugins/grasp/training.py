@@ -268,5 +268,5 @@ def load_weights(path: Path, net: GraspNetwork, key: dict) -> dict | None:
             return None  # checked first: nothing is half loaded
         net.load_state_dict(params, strict=False)
         return json.loads(metadata.get("extra", "{}"))
-    except Exception:  # noqa: BLE001 - absent, truncated or from another network
+    except Exception:
         return None

@@ -192,7 +192,7 @@ def _read_mesh(path: Path):
 
     try:
         surface = trimesh.load(path, force="mesh", process=True)
-    except Exception as exc:  # trimesh raises many kinds for a bad file  # noqa: BLE001
+    except Exception as exc:  # trimesh raises many kinds for a bad file
         raise BadInputError(f"{path}: cannot be read as a mesh ({type(exc).__name__}: {exc})") from None
     if not isinstance(surface, trimesh.Trimesh) or len(surface.faces) < 4:
         raise BadInputError(f"{path}: holds no surface (fewer than 4 triangles)")

@@ -168,7 +168,7 @@ class RobotTable:
         where the head camera saw that part (`centroid`), integrating, until within SERVO_DONE_M. Returns
         (the correction applied, steps)."""
         shift, steps = np.zeros(3), 0
-        for steps in range(1, SERVO_STEPS + 1):  # noqa: B007 - the count is returned
+        for steps in range(1, SERVO_STEPS + 1):
             qpos = np.asarray(arm.robot.get_qpos(), float)
             own, table = self._own_pixels(qpos)
             image = self.hand_image(qpos, spec, placement, obj.get_pose().to_transformation_matrix()).astype(int)
