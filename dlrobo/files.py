@@ -84,13 +84,13 @@ def write_results(
     return paths
 
 
-def figure_png(fig, dpi: int = 90) -> bytes:
-    """A matplotlib figure as PNG bytes; the figure is closed."""
+def figure_png(fig, dpi: int = 90, tight: bool = False) -> bytes:
+    """A matplotlib figure as PNG bytes (`tight`: cropped to what is drawn); the figure is closed."""
     import io  # noqa: PLC0415
 
     import matplotlib.pyplot as plt  # noqa: PLC0415
 
     buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=dpi)
+    fig.savefig(buffer, format="png", dpi=dpi, bbox_inches="tight" if tight else None)
     plt.close(fig)
     return buffer.getvalue()

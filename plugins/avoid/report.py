@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dlrobo.files import atomic_write_bytes, atomic_write_json
+from dlrobo.files import atomic_write_bytes, atomic_write_json, figure_png
 from dlrobo_avoid.thesis import CLASS_ORDER, TABLE_4_1
 
 
@@ -222,14 +222,6 @@ def write(ev, out_dir: Path, meta: dict, json_path: Path | None = None) -> list[
     return paths
 
 
-def _png(fig) -> bytes:
-    import io  # noqa: PLC0415
-
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
-    return buf.getvalue()
-
-
 def occupancy_png(occupancy: dict) -> bytes:
     import matplotlib  # noqa: PLC0415
 
@@ -253,7 +245,7 @@ def occupancy_png(occupancy: dict) -> bytes:
     np.atleast_1d(axes)[0].set_ylabel("precision")
     np.atleast_1d(axes)[0].legend(loc="lower left")
     fig.suptitle("Cell-based precision-recall (cf. thesis Fig. 4.6), spatially varying, cardinality 110")
-    return _png(fig)
+    return figure_png(fig, dpi=110, tight=True)
 
 
 def region_pr_png(region_pr: dict) -> bytes:
@@ -275,7 +267,7 @@ def region_pr_png(region_pr: dict) -> bytes:
     ax.set_title(
         "Region-level precision-recall, test images\n(spatially varying, cardinality 110; stars: operating points)"
     )
-    return _png(fig)
+    return figure_png(fig, dpi=110, tight=True)
 
 
 def bp_time_png(
@@ -305,4 +297,4 @@ def bp_time_png(
         ax.set_xticks([])
         ax.set_yticks([])
     fig.suptitle("Belief propagation in spiking mu neurons over time (cf. thesis Fig. 4.4)")
-    return _png(fig)
+    return figure_png(fig, dpi=110, tight=True)

@@ -10,7 +10,7 @@ from rich.console import Console
 
 from dlrobo.cli import command_line
 from dlrobo.errors import BadInputError
-from dlrobo.files import atomic_write_bytes, atomic_write_json
+from dlrobo.files import atomic_write_bytes, atomic_write_json, figure_png
 from dlrobo.workers import Pool
 
 console = Console(stderr=True)
@@ -140,7 +140,6 @@ def predict(model_path: Path, cut_path: Path, at_s: float, png: Path | None, jso
 
 
 def _plot(cut, predicted: np.ndarray, first: int, png: Path, result: dict) -> None:
-    import io  # noqa: PLC0415
 
     import matplotlib  # noqa: PLC0415
 
@@ -163,10 +162,7 @@ def _plot(cut, predicted: np.ndarray, first: int, png: Path, result: dict) -> No
     axes[2].legend(loc="upper right", fontsize=8)
     fig.suptitle(f"{cut.material}: error at 0.5 s {result['error_mm_at_0.5s']:.2f} mm")
     fig.tight_layout()
-    buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=90)
-    plt.close(fig)
-    atomic_write_bytes(png, buffer.getvalue())
+    atomic_write_bytes(png, figure_png(fig))
 
 
 def _cutting_backend(robot: str, materials: Path | None):

@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-import io
 from pathlib import Path
 
-from dlrobo.files import atomic_write_bytes, atomic_write_json
+from dlrobo.files import atomic_write_bytes, atomic_write_json, figure_png
 from dlrobo_cut.evaluate import THESIS
 
 
@@ -111,10 +110,7 @@ def plot(table: dict) -> bytes:
         ax.legend(fontsize=8)
         ax.grid(alpha=0.3, which="both")
     fig.tight_layout()
-    buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=100)
-    plt.close(fig)
-    return buffer.getvalue()
+    return figure_png(fig, dpi=100)
 
 
 def write(table: dict, results: Path) -> list[Path]:

@@ -3,12 +3,11 @@ the thesis's numbers beside ours, detection pictures (Figs 2.11, 2.12) and learn
 
 from __future__ import annotations
 
-import io
 from pathlib import Path
 
 import numpy as np
 
-from dlrobo.files import atomic_write_bytes, atomic_write_json
+from dlrobo.files import atomic_write_bytes, atomic_write_json, figure_png
 from dlrobo_grasp.evaluate import POINT_PX, THESIS_DETECTION, THESIS_MODALITIES, THESIS_RECOGNITION
 from dlrobo_grasp.features import CHANNELS, PATCH
 
@@ -143,15 +142,6 @@ def _md_detection(rows: list[dict], meta: dict, ordering: list[dict] | None = No
     return "\n".join(lines)
 
 
-def _png(fig) -> bytes:
-    import matplotlib.pyplot as plt  # noqa: PLC0415
-
-    buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=90)
-    plt.close(fig)
-    return buffer.getvalue()
-
-
 def features_png(features: dict) -> bytes:
     """Fig. 2.7: the first-layer features with the largest output influence, one row per channel."""
     import matplotlib  # noqa: PLC0415
@@ -172,7 +162,7 @@ def features_png(features: dict) -> bytes:
             if col == 0:
                 ax.set_ylabel(CHANNELS[c], fontsize=7)
     fig.suptitle("First-layer features (group regularisation): zeroed modalities show as blank", fontsize=8)
-    return _png(fig)
+    return figure_png(fig)
 
 
 def _panels(height: float):
@@ -214,7 +204,7 @@ def detections_png(examples: list) -> bytes:
         ax.imshow(bgr[..., ::-1])
         ax.set_title(image.rgb.name, fontsize=8)
     fig.suptitle("Two-stage detections (green, red plates) and the positive labels (cyan)", fontsize=9)
-    return _png(fig)
+    return figure_png(fig)
 
 
 def write(result: dict, results: Path, meta: dict) -> list[Path]:
@@ -317,7 +307,7 @@ def robot_png(frames: list) -> bytes:
         ax.imshow(img)
         ax.set_title(f"{trial.name}: {'held' if trial.held else 'failed'} (p {trial.probability:.2f})", fontsize=8)
     fig.suptitle("Detections executed by the simulated robot (green: held, red: failed; plates yellow)", fontsize=9)
-    return _png(fig)
+    return figure_png(fig)
 
 
 def _drawn(rgb: np.ndarray, trial) -> np.ndarray:
@@ -351,7 +341,7 @@ def trial_strip_png(film: dict, robot: str) -> bytes:
         ax.axis("off")
     fig.suptitle(f"The simulated {robot} grasps the {trial.name} ({trial.category})", fontsize=10)
     fig.tight_layout()
-    return _png(fig)
+    return figure_png(fig)
 
 
 def write_mp4(path: Path, frames: list[np.ndarray], fps: int = 20) -> Path:

@@ -274,13 +274,3 @@ def kinect_noise(depth: np.ndarray, on_object: np.ndarray, spec: ObjectSpec | No
     edges = np.hypot(gx, gy) > 0.02
     d[edges & (rng.random(d.shape) < 0.5)] = np.nan
     return d
-
-
-def pixel_to_world(u: np.ndarray, v: np.ndarray, z: np.ndarray, intrinsics, camera_pose) -> np.ndarray:
-    """World points of pixels (u, v) at Kinect depth z (metres along the optical axis)."""
-    from transforms3d.quaternions import quat2mat  # noqa: PLC0415
-
-    x_cv = (np.asarray(u) + 0.5 - intrinsics.cx) * z / intrinsics.fx
-    y_cv = (np.asarray(v) + 0.5 - intrinsics.cy) * z / intrinsics.fy
-    local = np.stack([z, -x_cv, -y_cv], axis=-1)  # SAPIEN camera frame: x forward, y left, z up
-    return local @ quat2mat(camera_pose.quaternion).T + camera_pose.position
