@@ -84,7 +84,7 @@ def test_train_eval_and_bench_end_to_end_on_tiny_data(app, avoid_tiny, tmp_path)
         str(avoid_tiny),
         "--models",
         str(bundle.with_suffix(".safetensors")),
-        "--out",
+        "--results",
         str(out),
         "--json",
         str(doc_path),

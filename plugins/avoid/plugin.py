@@ -21,7 +21,7 @@ from dlrobo.workers import RAY_HELP, Pool
 ISSUE = 5
 SHIPPED_MODELS = Path(__file__).resolve().parent / "models" / "avoid.safetensors"
 DEFAULT_DATA = Path("out/avoid-data")
-RESULTS = Path("docs/results")
+RESULTS = Path("out/results")  # the repository's docs/results only when asked (--results docs/results)
 
 
 class Preset(StrEnum):
@@ -116,7 +116,7 @@ class AvoidTask(Task):
                 Path, typer.Option(help="Dataset directory; generated (thesis preset, seed 0) if missing.")
             ] = DEFAULT_DATA,
             models: Annotated[Path | None, typer.Option(help="Model bundle; default: train one on --data.")] = None,
-            out: Annotated[Path, typer.Option(help="Directory for the Markdown, JSON and PNG results.")] = RESULTS,
+            results: Annotated[Path, typer.Option(help="Directory for the Markdown, JSON and PNG results.")] = RESULTS,
             json_out: Annotated[Path | None, typer.Option("--json", help="Also write the JSON here.")] = None,
             compute: Annotated[str, typer.Option(help="Spiking backend for the MRF rows.")] = "neurochip",
             workers: Annotated[int, typer.Option(help="Rendering processes if the data must be generated.")] = 2,
@@ -127,7 +127,7 @@ class AvoidTask(Task):
             evaluate_models(
                 data,
                 models,
-                out,
+                results,
                 json_out,
                 lambda k: task.chip(ctx, compute, "dlrobo avoid eval", k),
                 workers,

@@ -84,7 +84,7 @@ class CutTask(Task):
             work: Annotated[Path, typer.Option(help="Checkpoints of the trained models (resumable).")] = Path(
                 "out/cut-eval"
             ),
-            results: Annotated[Path, typer.Option(help="Where the tables and figure go.")] = Path("docs/results"),
+            results: Annotated[Path, typer.Option(help="Where the tables and figure go.")] = Path("out/results"),
             json_out: Annotated[Path | None, typer.Option("--json", help="Also write the table as JSON here.")] = None,
             iterations: Annotated[int, typer.Option(help="L-BFGS iterations per deep model and phase.")] = 600,
             seed: Annotated[int, typer.Option(help="Seed of the split and the initial weights.")] = 0,
@@ -167,7 +167,7 @@ class CutTask(Task):
             seconds: Annotated[float, typer.Option(parser=finite, help="Longest cut, s.")] = 10.0,
             variety: Annotated[bool, typer.Option(help="Also warm/cold potatoes and other knives.")] = True,
             iterations_per_sample: Annotated[int, typer.Option(help="AdaGrad steps per 10 ms (lockstep).")] = 6,
-            results: Annotated[Path, typer.Option(help="Where the table and figure go.")] = Path("docs/results"),
+            results: Annotated[Path, typer.Option(help="Where the table and figure go.")] = Path("out/results"),
             json_out: Annotated[Path | None, typer.Option("--json", help="Also write the table as JSON here.")] = None,
         ) -> None:
             """Cutting rates of DeepMPC against stiffness control (Fig. 3.8, sec. 3.9.1)."""

@@ -151,7 +151,7 @@ class GraspTask(Task):
             data: Annotated[Path, typer.Option(help="Cornell-format directory (synthetic or real).")] = Path(
                 "out/grasp"
             ),
-            results: Annotated[Path, typer.Option(help="Where the tables and figures go.")] = Path("docs/results"),
+            results: Annotated[Path, typer.Option(help="Where the tables and figures go.")] = Path("out/results"),
             json_out: Annotated[Path | None, typer.Option("--json", help="Also write all tables as JSON here.")] = None,
             iterations: Annotated[int, typer.Option(help="L-BFGS pre-training iterations per network.")] = 100,
             folds: Annotated[int, typer.Option(help="Cross-validation folds.")] = 5,
