@@ -262,7 +262,7 @@ def benchmark(chip_for: ChipFor, models: Path, json_out: Path | None) -> dict:
     n, ticks = 100_000, 1000
     chip = chip_for(max(CARDINALITIES))
     empty, wired = _lif_network(n, 0), _lif_network(n, 8)
-    chip.run_spiking(empty, np.zeros(0), 5)  # compile
+    t_cold_chip = _median_time(lambda: chip.run_spiking(empty, np.zeros(0), 5), 1)  # numba compiles: the cold call
     t_empty = _median_time(lambda: chip.run_spiking(empty, np.zeros(0), ticks), 3)
     run = chip.run_spiking(wired, np.zeros(0), 200)
     t_wired = _median_time(lambda: chip.run_spiking(wired, np.zeros(0), 200), 3)
@@ -271,7 +271,7 @@ def benchmark(chip_for: ChipFor, models: Path, json_out: Path | None) -> dict:
     rgb = read_colour(BENCH_FRAME)
     default_k = 8
     pipe_chip = chip_for(default_k)
-    obstacle_maps(rgb, bundle, default_k, pipe_chip)
+    t_cold_frame = _median_time(lambda: obstacle_maps(rgb, bundle, default_k, pipe_chip), 1)  # the warm-up
     t_pipe = _median_time(lambda: obstacle_maps(rgb, bundle, default_k, pipe_chip), 15)
     t_features = _median_time(lambda: region_features(rgb), 15)
     _, tuned_run = obstacle_maps(rgb, bundle, default_k, pipe_chip)
@@ -297,6 +297,8 @@ def benchmark(chip_for: ChipFor, models: Path, json_out: Path | None) -> dict:
         "uj_per_frame": tuned_run.energy_j * 1e6,
         "uj_per_frame_untuned": untuned_run.energy_j * 1e6,
         "power_mw_at_30fps": tuned_run.power_w(30.0) * 1e3,
+        "cold_first_run_s": t_cold_chip,
+        "cold_first_frame_s": t_cold_frame,
     }
     table = Table(title="dlrobo avoid bench")
     table.add_column("figure")
@@ -311,6 +313,8 @@ def benchmark(chip_for: ChipFor, models: Path, json_out: Path | None) -> dict:
         "spikes_per_frame_untuned",
         "uj_per_frame",
         "power_mw_at_30fps",
+        "cold_first_run_s",
+        "cold_first_frame_s",
     ):
         table.add_row(key, f"{result[key]:.4g}")
     Console().print(table)

@@ -222,7 +222,8 @@ SAMPLE = Path(__file__).resolve().parent / "models"
 
 
 def bench(model: Path, json_out: Path | None, repeats: int, reference_repeats: int) -> dict:
-    """Median times on the shipped 640x480 sample frame with the full search space, in one run."""
+    """Median times on the shipped 640x480 sample frame with the full search space, in one run, after a
+    warm-up: the first, cold call of each fast path (numba compiles its kernels then) is reported apart."""
     import torch  # noqa: PLC0415
 
     from dlrobo_grasp.fast import score_fast, score_reference  # noqa: PLC0415
@@ -260,6 +261,8 @@ def bench(model: Path, json_out: Path | None, repeats: int, reference_repeats: i
             times.append(time.perf_counter() - start)
         return float(np.median(times)), result
 
+    cold_two_s, _ = timed(two_stage, 1)  # the warm-up: compiles and caches the kernels
+    cold_exhaustive_s, _ = timed(exhaustive, 1)
     search_s, rows = timed(search, repeats)
     two_s, detection = timed(two_stage, repeats)
     exhaustive_s, _ = timed(exhaustive, repeats)
@@ -276,6 +279,8 @@ def bench(model: Path, json_out: Path | None, repeats: int, reference_repeats: i
         "search_s": search_s,
         "speedup_vs_exhaustive": exhaustive_s / two_s,
         "speedup_vs_reference": reference_s / two_s,
+        "two_stage_cold_s": cold_two_s,
+        "exhaustive_large_cold_s": cold_exhaustive_s,
         "threads": torch.get_num_threads(),
         "frame": "plugins/grasp/models/sample_rgb.png (640x480)",
         "command": command_line(),
@@ -285,7 +290,8 @@ def bench(model: Path, json_out: Path | None, repeats: int, reference_repeats: i
     print(
         f"{result['rectangles']} rectangles: two-stage {two_s:.3f} s (search {search_s:.3f} s), exhaustive large "
         f"{exhaustive_s:.3f} s ({result['speedup_vs_exhaustive']:.1f}x), per-rectangle reference {reference_s:.1f} s "
-        f"({result['speedup_vs_reference']:.0f}x); largest score difference {diff:.2e}"
+        f"({result['speedup_vs_reference']:.0f}x); largest score difference {diff:.2e}; warm medians after a "
+        f"cold first call of {cold_two_s:.3f} s (two-stage) and {cold_exhaustive_s:.3f} s (exhaustive)"
     )
     return result
 
