@@ -1,31 +1,15 @@
-"""`dlrobo grasp run`: detected grasps executed by a simulated robot (thesis sec. 2.8).
+"""`dlrobo grasp run`: detected grasps executed by a robot, sec. 2.8's protocol (docs/grasp.md describes it).
 
-The protocol of sec. 2.8: the robot first takes a frame of the empty table as the background image
-(its depth also gives the table's height); then, trial after trial, one object is placed at a random
-position and orientation inside a 25 cm x 25 cm square, the robot takes one RGB-D frame, the two-stage
-detector picks the best rectangle, and the rectangle becomes a grasp that the robot executes as sec. 2.8
-describes: the gripper, opened to its setting's full width, goes to a pre-grasp 10 cm back along the
-approach and is driven 14 cm forwards, so that its fingertips end 4 cm past the grasp point (never lower
-than 4 mm above the table); then it closes, lifts 30 cm and holds 1 s, success when the object is still
-held. The approach is straight down by default (at the rectangle's centre, past the highest point of its
-central third); `approach="normal"` is sec. 2.8's own rule (the centre at the depth of the closest point
-in the central third, approached against the surface normal averaged there), which in this simulation
-holds fewer objects (the README has the measurement). The dataset's labelling trials instead open the
-jaws to the rectangle's opening and stop 2 cm below the grasp point: a rectangle's short edges are where
-the plates go down, as in Cornell's labels. On Baxter, as in the
-thesis, one of its two gripper settings is pre-selected per object and the search constrained to it
-(Fig. 2.10); the experimenter's choice is simulated as the setting under which more of the hand-chosen
-grasps below hold with the object at the square's centre. Objects come from another draw of the
-procedural library than the training data, so they are new to the detector, as the thesis's were.
+A background frame of the empty table (its depth gives the table's height); then per trial the
+experimenter places one object inside a 25 cm square, the robot takes one RGB-D frame, the two-stage
+detector's best rectangle becomes a GraspCommand in the robot's base frame (`grasp_command`: top-down by
+default, or sec. 2.8's surface-normal rule), and the robot executes it; the experimenter judges the
+outcome. As in the thesis, only placements with a viable grasp count (up to VIABILITY_GRASPS hand-chosen
+grasps, PLACEMENT_TRIES placements, else "not graspable"), Baxter's gripper setting is pre-selected per
+object, and an unreachable rectangle falls through to the next-ranked one (FALL_THROUGH).
 
-As in the thesis, a trial counts only placements with at least one viable grasp ("objects were always
-placed in configurations in which at least one viable grasp was visible and accessible"): before the
-detector runs, the experimenter tries up to VIABILITY_GRASPS candidate grasps by hand (the order the
-dataset's labeller uses, mostly rectangles that look like grasps; in simulation with the labeller's
-floating gripper, dlrobo_sapien.backend.TableExperimenter) and stops at the first that holds; a
-placement without one is drawn again, up to PLACEMENT_TRIES times, and a trial without any viable
-placement is counted as not graspable and left out of the success rate (the thesis left out 5 of its 35
-objects so).
+This module talks to the robot only through its capabilities (RGBDCamera, Grasper) and to the
+experimenter only through its role (TabletopExperimenter): it never imports a simulator.
 """
 
 from __future__ import annotations
