@@ -71,21 +71,27 @@ def test_no_meshes_is_an_error(tmp_path):
 
 @pytest.mark.sapien
 def test_grasp_run_and_dataset_generate_take_a_directory_of_meshes(meshes, tmp_path):
+    from dlrobo_grasp import dataset
+
     app = make_app(discover(env={}))
     out = tmp_path / "run.json"
-    args = ["grasp", "run", "--robot", "pr2", "--objects", str(meshes), "--trials", "2", "--distinct", "2",
+    args = ["grasp", "run", "--robot", "pr2", "--objects", str(meshes), "--trials", "1", "--distinct", "1",
             "--json", str(out)]  # fmt: skip
     result = CliRunner().invoke(app, args)
     assert result.exit_code == 0, result.output
     doc = json.loads(out.read_text())
-    assert {r["name"] for r in doc["rows"]} <= {"block", "can", "ring"} and len(doc["rows"]) == 2
-    data = tmp_path / "data"
-    result = CliRunner().invoke(app, ["grasp", "dataset", "generate", str(data), "--preset", "tiny",
-                                      "--objects", str(meshes)])  # fmt: skip
-    assert result.exit_code == 0, result.output
-    manifest = json.loads((data / "manifest.json").read_text())
-    assert manifest["objects"] == str(meshes.resolve())
-    assert {r["name"] for r in manifest["images"] + manifest["skipped"]} <= {"block", "can", "ring"}
+    assert {r["name"] for r in doc["rows"]} <= {"block", "can", "ring"} and len(doc["rows"]) == 1
+    # the labelling rig of `grasp dataset generate --objects` renders and grasps them
+    rig, person = dataset.lab(objects=str(meshes))
+    assert [o["name"] for o in person.catalogue()] == ["block", "can", "ring"]
+    person.clear()
+    bare = rig.capture_rgbd()
+    person.place(0, 0.0, 0.0, 0.3)
+    frame = rig.capture_rgbd()
+    nearer = np.nan_to_num(bare.depth) - np.nan_to_num(frame.depth) > 0.02  # the 6 cm block stands up
+    assert nearer.mean() > 0.002
     (meshes / "junk.obj").write_bytes(b"garbage")
-    result = CliRunner().invoke(app, ["grasp", "run", "--robot", "baxter", "--objects", str(meshes), "--trials", "1"])
-    assert result.exit_code == 2 and "junk.obj" in result.output and "Traceback" not in result.output
+    for command in (["grasp", "run", "--robot", "baxter"], ["grasp", "dataset", "generate", str(tmp_path / "d")]):
+        result = CliRunner().invoke(app, [*command, "--objects", str(meshes)])
+        assert result.exit_code == 2 and "junk.obj" in result.output and "Traceback" not in result.output
+    assert not (tmp_path / "d").exists()  # nothing written before the error

@@ -51,18 +51,27 @@ def _grasp_of(row: np.ndarray, depth: np.ndarray, frame: RGBDFrame) -> GraspComm
     return GraspCommand(Pose.from_yaw([x, y, z], yaw), np.array([0.0, 0.0, -1.0]), opening)
 
 
+def _listing(objects: str | None) -> tuple:
+    """What a directory of meshes holds (names, sizes, modification times): a rig loaded from it is reused
+    only while it is unchanged."""
+    if not objects or not Path(objects).is_dir():
+        return ()
+    return tuple(sorted((p.name, p.stat().st_size, p.stat().st_mtime_ns) for p in Path(objects).iterdir()))
+
+
 def lab(name: str = LAB, objects: str | None = None):
     """(the connected labelling rig, its experimenter), one per process: the `tabletop-lab` backend by default,
     with the procedural library or the meshes of the directory `objects`."""
     from dlrobo.capabilities import DatasetExperimenter  # noqa: PLC0415
     from dlrobo.compose import experimenter_for, open_backend  # noqa: PLC0415
 
-    if _STATE.get("key") != (name, objects):
+    key = (name, objects, _listing(objects))
+    if _STATE.get("key") != key:
         shelf = {"objects": objects} if objects else {}
         rig = open_backend(name, ("rgbd_camera", "parallel_gripper"), command="dlrobo grasp dataset generate",
                            option="--lab", **shelf)  # fmt: skip
         rig.connect()
-        _STATE.update(key=(name, objects), rig=rig, experimenter=experimenter_for(rig, DatasetExperimenter))
+        _STATE.update(key=key, rig=rig, experimenter=experimenter_for(rig, DatasetExperimenter))
     return _STATE["rig"], _STATE["experimenter"]
 
 
