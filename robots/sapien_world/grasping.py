@@ -23,7 +23,7 @@ import numpy as np
 import sapien
 from transforms3d.euler import euler2quat, mat2euler
 
-from dlrobo_sapien.objects import ObjectSpec, Part, mesh
+from dlrobo_sapien.objects import ObjectSpec, Part, surface_file
 from dlrobo_sapien.scene import KinectCamera, look_at, new_scene
 
 GRIPPER_MAX_OPENING_M = 0.08
@@ -123,14 +123,7 @@ class GraspWorld:
 
     # -- rendering ----------------------------------------------------------------------------------
     def _mesh_file(self, spec: ObjectSpec) -> Path:
-        """The object's surface as an OBJ file: a user's normalised mesh, or the library object's trimesh
-        surface written once per process."""
-        if "mesh" in spec.meta:
-            return Path(spec.meta["mesh"])
-        path = Path(self._meshes.name) / f"object_{spec.object_id:04d}.obj"
-        if not path.exists():
-            mesh(spec).export(path)
-        return path
+        return surface_file(spec, self._meshes.name)
 
     def render(self, spec: ObjectSpec | None, placement: Placement, rng: np.random.Generator):
         """(rgb, depth with Kinect noise and dropouts, exact depth) with the object placed, or the bare table."""

@@ -174,6 +174,17 @@ def mesh(spec: ObjectSpec):
     return trimesh.util.concatenate(pieces)
 
 
+def surface_file(spec: ObjectSpec, folder: str | Path) -> Path:
+    """The object's surface as an OBJ file: a user's normalised mesh, or the library object's trimesh surface
+    written once into `folder` (a process's scratch directory)."""
+    if "mesh" in spec.meta:
+        return Path(spec.meta["mesh"])
+    path = Path(folder) / f"object_{spec.object_id:04d}.obj"
+    if not path.exists():
+        mesh(spec).export(path)
+    return path
+
+
 # -- user objects: a directory of meshes ---------------------------------------------------------------
 MESH_SUFFIXES = (".obj", ".stl", ".ply", ".glb")
 MAX_HULLS = 16  # convex pieces of one object's collision shape at most

@@ -25,7 +25,7 @@ import sapien
 from dlrobo.types import Pose, RGBDFrame
 from dlrobo_sapien.arm import Arm, ArmKinematics, ArmSpec, load_robot
 from dlrobo_sapien.grasping import Placement, _add_collision, _pose, kinect_noise
-from dlrobo_sapien.objects import ObjectSpec, mesh
+from dlrobo_sapien.objects import ObjectSpec, surface_file
 from dlrobo_sapien.scene import KinectCamera, look_at, new_scene, to_sapien
 
 PRE_GRASP_M = 0.10  # sec. 2.8: the gripper starts 10 cm back from the grasping point
@@ -232,14 +232,7 @@ class RobotTable:
         return Pose.from_matrix(m[:3, 3], m[:3, :3])
 
     def _mesh_file(self, spec: ObjectSpec) -> Path:
-        """The object's surface as an OBJ file: a user's normalised mesh, or the library object's trimesh
-        surface written once per process."""
-        if "mesh" in spec.meta:
-            return Path(spec.meta["mesh"])
-        path = Path(self._meshes.name) / f"object_{spec.object_id:04d}.obj"
-        if not path.exists():
-            mesh(spec).export(path)
-        return path
+        return surface_file(spec, self._meshes.name)
 
     def place_visual(self, spec: ObjectSpec | None, placement: Placement, pose: np.ndarray | None = None) -> None:
         """Show `spec` at `placement` on a body at the table origin, or at the body's world `pose` (a
