@@ -16,8 +16,8 @@ axis MPC does not control), and every 10 ms publishes the new sample to the opti
 stiffness controller makes the first inward motion (0.8 s: the history the model needs) while the
 optimiser warms up on it (sec. 3.5, "warm" start). `ControlLoop.stiffness` runs the baselines.
 
-The optimiser takes at most `iterations_per_sample` steps on each 10 ms sample (more steps exploit the
-model's errors more: 12 a sample cut slower than 4-6 on held-out items). Two clocks: `real` paces the
+The optimiser takes at most `iterations_per_sample` steps on each 10 ms sample: more steps exploit the
+model's errors more (docs/cut.md has the measurements behind the default). Two clocks: `real` paces the
 1 kHz loop to the wall clock and never waits for the optimiser (its rate and the control deadlines
 missed are reported); `lockstep` waits until the optimiser has taken exactly that many steps on each new
 sample before the control goes on, so a run is reproducible whatever else the machine is doing.

@@ -8,11 +8,9 @@ features x' = psi * x (eq. 2.5). Learning has two phases, both with L-BFGS:
    (eq. 2.4), plus lambda * sum_j |h_j| (activation sparsity) and beta * f(W) (eq. 2.2);
 2. the whole network is fine-tuned on the labels: log-likelihood minus beta_1 f(W1) + beta_2 f(W2) (eq. 2.3).
 
-The fine-tuning weight decay is 1e-3 per case, not the original code's 1e-6: with 1e-6 both networks fit
-this project's training rectangles almost perfectly and generalise worse. Chosen on the validation
-rectangles of image-wise fold 1 of out/grasp-v2 (100 iterations, 7638 training cases): the large network's
-validation accuracy 0.804 / 0.815 / 0.817 / 0.798 at 1e-4 / 1e-3 / 3e-3 / 1e-2 (train 1.000 at 1e-6 and
-1e-3, 0.821 at 1e-2); the small one's 0.740 at 1e-6 and 0.793 at 1e-3.
+The fine-tuning weight decay is chosen on validation rectangles among `dlrobo_grasp.evaluate.FINETUNE_DECAYS` (the
+original code's 1e-6 and a stronger 1e-3): with 1e-6 alone the networks fit this project's training
+rectangles almost perfectly and generalise worse (docs/notes/grasp.md, "Earlier runs and the weight decay").
 
 f is one of the sec. 2.5 regularisers ("l1", "group_p_norm", "group_max", "group_l0_max"), or
 "separate": the baseline with separate first-layer features per modality (Ngiam et al.), where each

@@ -4,9 +4,10 @@ electric parallel gripper with sec. 2.8's two finger settings (wide: opens 8 cm,
 
 The settings move the fingers' mounting slots, as the real gripper's do: the description's finger joints
 (a 2 x 2.08 cm stroke) are shifted outwards so that the closed gap is the setting's. `select_gripper("thin")`
-swaps them. Baxter's arm is compliant (series-elastic joints): its joint drives here are
-softer than the PR2's, with gravity fed forward; they still settle within 1 mm, so the thesis's 2 cm errors
-and the visual servoing that corrects them are not modelled yet (docs/notes/grasp.md).
+swaps them. Baxter's arm is compliant (series-elastic joints): its joint drives are softer than the PR2's,
+with gravity fed forward, and its joints carry static friction (`joint_friction`) so that the arm stops short
+of its targets as the thesis's Baxter did; the hand camera can servo the pre-grasp (`servo`, off by default).
+docs/notes/grasp.md has what each costs and gains.
 """
 
 from __future__ import annotations
