@@ -1,7 +1,9 @@
 """The simulated PR2 from example-robot-data's pr2_description: torso up, head pointed at the table, the
 Kinect on its head, the LEFT arm (the thesis used it) under joint position control with gravity
-compensation, its 8 cm parallel gripper; and force control of a knife at a cutting station (30 N per
-axis, 1 kHz control; the articulated cutting arm is a later step, see dlrobo_sapien.station)."""
+compensation, its 8 cm parallel gripper; and force control of a knife held in that gripper at a cutting
+station on the table (30 N per axis, 1 kHz torque control of the arm: dlrobo_sapien.arm_station). The
+option `cutting_arm="point-mass"` cuts with the earlier one-body model of the arm instead
+(dlrobo_sapien.station), for comparison."""
 
 from __future__ import annotations
 
@@ -25,6 +27,9 @@ LEFT_ARM = ("l_shoulder_pan_joint", "l_shoulder_lift_joint", "l_upper_arm_roll_j
 LEFT_TUCK = (0.06, 1.25, 1.79, -1.68, -1.73, -0.10, -0.09)
 RIGHT_TUCK = (-0.02, 1.11, -1.56, -2.12, -1.42, -1.84, 0.21)
 STOW_TOOL_AT = (0.25, 0.6, 1.05)  # the left hand raised beside the table, out of the head camera's view
+# the cutting board's top centre: on the table, in front of the left shoulder, the knife's blade along x
+CUTTING_BOARD_AT = (0.6, 0.2, TABLE_TOP_M + 0.02)
+CUTTING_SEED = (0.3, 0.3, 0.0, -1.2, 0.0, -0.6, 0.0)  # an IK start with the forearm forwards, elbow down
 FINGERS = ("l_gripper_l_finger_joint", "l_gripper_r_finger_joint", "l_gripper_l_parallel_root_joint",
            "l_gripper_r_parallel_root_joint")  # fmt: skip
 TIPS = ("l_gripper_l_finger_tip_link", "l_gripper_r_finger_tip_link")
@@ -98,11 +103,18 @@ class PR2Backend(SapienTabletopBackend, ForceArm):
 
     def _connect(self) -> None:
         super()._connect()
+        from dlrobo_sapien.arm_station import ArmStation  # noqa: PLC0415
         from dlrobo_sapien.cutting import load_library  # noqa: PLC0415 - the station imports SAPIEN
         from dlrobo_sapien.station import CuttingStation  # noqa: PLC0415
 
         self.library = load_library(self.options.get("materials_file"))
-        self.station = CuttingStation()
+        arm = self.options.get("cutting_arm", "articulated")
+        if arm == "articulated":
+            self.station = ArmStation(arm_spec(), np.array(CUTTING_BOARD_AT), np.array(CUTTING_SEED))
+        elif arm == "point-mass":
+            self.station = CuttingStation()
+        else:
+            raise BadInputError(f"pr2: cutting_arm must be 'articulated' or 'point-mass', not {arm!r}")
         self._reset_station()
 
     def _close(self) -> None:
