@@ -81,3 +81,67 @@ def test_the_point_mass_arm_stays_available_for_comparison():
         assert type(backend.station).__name__ == "CuttingStation"
     finally:
         backend.close()
+
+
+def test_killing_the_optimiser_mid_cut_holds_the_knife_then_lifts_it_clear(pr2, monkeypatch):
+    """SIGKILL to the optimisation process: the control process notices within 20 ms, its stiffness
+    fallback holds the knife and lifts it clear of the item, and no command ever passes the force limit."""
+    import os
+    import signal
+    import threading
+    import time
+
+    from dlrobo_cut.mpc import ControlLoop
+    from dlrobo_cut.plugin import SHIPPED_MODEL
+
+    pr2.reset(material="potato")
+    start_z = pr2.end_effector_state().pose.position[2]
+    sent = []
+    act = pr2.act
+
+    def act_and_log(command):
+        done = act(command)
+        sent.append(done.force)
+        return done
+
+    monkeypatch.setattr(pr2, "act", act_and_log)
+    loop = ControlLoop(pr2, max_seconds=6.0)
+    killed = {}
+
+    def kill_mid_cut():
+        while loop.optimiser_pid is None:
+            time.sleep(0.005)
+        time.sleep(1.3)  # past the 0.8 s warm-up: DeepMPC is cutting
+        os.kill(loop.optimiser_pid, signal.SIGKILL)
+        killed["at"] = time.perf_counter()
+
+    killer = threading.Thread(target=kill_mid_cut)
+    killer.start()
+    result = loop.deepmpc(str(SHIPPED_MODEL), "potato", clock="real")
+    killer.join()
+    assert result.fault and "died" in result.fault
+    assert loop.fault_detected[1] - killed["at"] < 0.02
+    assert 0.8 < loop.fault_detected[0] < result.seconds
+    assert np.abs(np.array(sent)).max() <= pr2.limits["force_limit_n"] + 1e-9
+    assert pr2.end_effector_state().pose.position[2] >= start_z  # lifted clear of the item
+    assert not result.through and result.seconds > loop.fault_detected[0] + 0.2  # held 0.2 s, then lifted
+
+
+def test_a_model_that_does_not_fit_the_robots_inputs_is_refused_before_the_arm_moves(pr2, tmp_path):
+    import json
+    import shutil
+
+    from dlrobo.errors import BadInputError
+    from dlrobo_cut.mpc import ControlLoop
+    from dlrobo_cut.plugin import SHIPPED_MODEL
+
+    for change in ({"rate_hz": 300}, {"past_blocks": 3}):
+        model = tmp_path / "m.safetensors"
+        shutil.copy(SHIPPED_MODEL.with_suffix(".safetensors"), model)
+        card = json.loads(SHIPPED_MODEL.with_suffix(".json").read_text())
+        (tmp_path / "m.json").write_text(json.dumps({**card, **change}))
+        pr2.reset(material="potato")
+        before = pr2.end_effector_state().pose.position.copy()
+        with pytest.raises(BadInputError, match="does not fit"):
+            ControlLoop(pr2).deepmpc(str(model), "potato")
+        assert np.array_equal(pr2.end_effector_state().pose.position, before)

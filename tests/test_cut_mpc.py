@@ -171,16 +171,32 @@ def test_cut_run_bad_input_is_one_clear_line(app, junk_model):
 
 
 def test_cut_rates_writes_the_table_beside_the_thesis(app, tmp_path):
-    args = ["cut", "rates", "--material", "tofu", "--trials", "1", "--no-variety", "--seconds", "3",
-            "--results", str(tmp_path)]  # fmt: skip
+    from pathlib import Path
+
+    from scipy.stats import ttest_ind
+
+    earlier = Path(__file__).parents[1] / "docs" / "results" / "cut-control.json"
+    args = ["cut", "rates", "--material", "tofu", "--trials", "2", "--no-variety", "--seconds", "3",
+            "--results", str(tmp_path), "--compare", str(earlier)]  # fmt: skip
     result = runner.invoke(app, args)
     assert result.exit_code == 0, result.output
     table = json.loads((tmp_path / "cut-control.json").read_text())
+    assert table["robot"] == "pr2-articulated"
     (row,) = table["rows"]
     assert row["material"] == "tofu" and set(row["controllers"]) == {"generic stiffness", "tuned stiffness", "DeepMPC"}
-    assert all(c["n"] == 1 and c["mean_cm_s"] > 0 for c in row["controllers"].values())
-    assert row["controllers"]["DeepMPC"]["after_handover_cm_s"] > 0  # the MPC phase alone
-    assert "thesis" in (tmp_path / "cut-control.md").read_text() and (tmp_path / "cut-control.png").is_file()
+    assert all(c["n"] == 2 and c["mean_cm_s"] > 0 for c in row["controllers"].values())
+    mpc, tuned = row["controllers"]["DeepMPC"], row["controllers"]["tuned stiffness"]
+    assert mpc["after_handover_cm_s"] > 0  # the MPC phase alone
+    welch = ttest_ind(mpc["rates_cm_s"], tuned["rates_cm_s"], equal_var=False).pvalue
+    assert mpc["p_value_vs_tuned"] == pytest.approx(welch)
+    rt = table["realtime"]
+    assert rt["optimiser_hz"] > rt["capped"]["optimiser_hz"] > 0  # free-running beats six steps a sample
+    assert rt["missed_deadlines"] >= 0 and rt["bare_loop_missed_deadlines"] >= 0 and rt["p99_period_error_ms"] >= 0
+    md = (tmp_path / "cut-control.md").read_text()
+    assert "thesis" in md and "Before, on `" in md and "bare 1 kHz loop" in md
+    assert (tmp_path / "cut-control.png").is_file()
+    result = runner.invoke(app, ["cut", "rates", "--compare", str(tmp_path / "nothing.json")])
+    assert result.exit_code == 2 and "does not exist" in result.stderr
 
 
 def test_ctrl_c_during_a_cut_stops_both_processes_in_one_line(tmp_path):

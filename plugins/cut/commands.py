@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 
@@ -70,6 +71,7 @@ def train(data: Path, out: Path, iterations: int, seed: int) -> Path:
         "command": command_line(),
         "data": str(data),
         "data_fingerprint": prepared.fingerprint,
+        "robot": _manifest(data).get("robot"),  # the robot whose cuts it learnt
         "cuts": len(cutset.cuts),
         "skipped": cutset.skipped,
         "split_seed": seed,
@@ -175,6 +177,13 @@ def _cutting_backend(robot: str, materials: Path | None):
     return backend
 
 
+def _manifest(data: Path) -> dict:
+    try:
+        return json.loads((Path(data) / "manifest.json").read_text())
+    except (OSError, ValueError):
+        return {}
+
+
 def station_experimenter(backend):
     """The simulator's experimenter of a cutting station: its materials and knives, how deep the item is cut."""
     from dlrobo.capabilities import CuttingExperimenter  # noqa: PLC0415
@@ -248,13 +257,15 @@ def _plot_run(result, png: Path) -> None:
 
 
 def rates(robot: str, model: Path, materials: list[str] | None, trials: int, seed: int, seconds: float,
-          variety: bool, iterations_per_sample: int, results: Path, json_out: Path | None) -> dict:  # fmt: skip
+          variety: bool, iterations_per_sample: int, results: Path, json_out: Path | None, realtime: bool = True,
+          compare: Path | None = None) -> dict:  # fmt: skip
     from dlrobo_cut import rates as experiment  # noqa: PLC0415
     from dlrobo_cut.training import load_model  # noqa: PLC0415
 
     if trials < 1 or seconds <= 0:
         raise BadInputError("--trials must be at least 1 and --seconds positive")
     load_model(model)
+    earlier = experiment.earlier_run(compare) if compare is not None else None
     backend = _cutting_backend(robot, None)
     try:
         known = station_experimenter(backend).materials()
@@ -263,9 +274,12 @@ def rates(robot: str, model: Path, materials: list[str] | None, trials: int, see
         if unknown:
             raise BadInputError(f"unknown material(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
         table = experiment.measure(backend, model, chosen, trials, seed, seconds, variety,
-                                   iterations_per_sample=iterations_per_sample, log=console.print)  # fmt: skip
+                                   iterations_per_sample=iterations_per_sample, log=console.print,
+                                   realtime=realtime)  # fmt: skip
     finally:
         backend.close()
+    if earlier is not None:
+        table["earlier"] = earlier
     paths = experiment.write(table, results, command_line(), json_out)
     console.print("wrote " + ", ".join(str(p) for p in paths))
     return table

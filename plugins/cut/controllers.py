@@ -80,3 +80,31 @@ class StiffnessController:
             self.params = random_params(self.rng)
             self.strokes += 1
         return force
+
+
+RETREAT_HOLD_S = 0.2  # the knife held where it was before it is lifted
+RETREAT_SPEED_M_S = 0.05
+RETREAT_CLEARANCE_M = 0.01  # above the cut's start height, which is clear of the item
+
+
+class Retreat:
+    """The fallback when DeepMPC's optimiser is lost mid-cut: the fixed-parameter stiffness holds the knife
+    where it was, then its target rises straight up to `clear_z`; `clear` once the knife is there."""
+
+    def __init__(self, position: np.ndarray, clear_z: float, period_s: float) -> None:
+        self.x, self.z_target, self.clear_z, self.period = float(position[0]), float(position[2]), clear_z, period_s
+        self.t, self.clear = 0.0, False
+
+    def __call__(self, position: np.ndarray, velocity: np.ndarray) -> np.ndarray:
+        self.t += self.period
+        if self.t > RETREAT_HOLD_S:
+            self.z_target = min(self.clear_z, self.z_target + RETREAT_SPEED_M_S * self.period)
+        self.clear = self.z_target >= self.clear_z and position[2] >= self.clear_z - 2e-3
+        kx, kz = FIXED.kx, FIXED.kz
+        return np.array(
+            [
+                kx * (self.x - position[0]) - 2 * ZETA * math.sqrt(kx * MASS_KG) * velocity[0],
+                y_hold(position[1], velocity[1]),
+                kz * (self.z_target - position[2]) - 2 * ZETA * math.sqrt(kz * MASS_KG) * velocity[2],
+            ]
+        )

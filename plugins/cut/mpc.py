@@ -41,9 +41,10 @@ from typing import Any
 import numpy as np
 
 from dlrobo.capabilities import CuttingExperimenter
+from dlrobo.errors import BadInputError
 from dlrobo.types import EndEffectorWrench
 from dlrobo_cut.collect import BOARD_REACHED_M, RATE_HZ
-from dlrobo_cut.controllers import FIXED, StiffnessController, StiffnessParams, y_hold
+from dlrobo_cut.controllers import FIXED, RETREAT_CLEARANCE_M, Retreat, StiffnessController, StiffnessParams, y_hold
 from dlrobo_cut.data import FUTURE_BLOCKS, PAST_BLOCKS, B
 
 HISTORY = (PAST_BLOCKS + 1) * B  # samples: the anchor block and the 7 known blocks
@@ -204,6 +205,22 @@ def _start_ignoring_ctrl_c(proc) -> None:
         signal.signal(signal.SIGINT, previous)
 
 
+PF_EXITING = 0x4  # Linux's task flag for a process that is being torn down
+LIVENESS_EVERY = 5  # control periods between two checks that the optimiser lives
+
+
+def _ended(proc) -> bool:
+    """True once `proc` is dead or dying. Linux flags a task PF_EXITING within a few ms of a SIGKILL, while
+    its teardown (35-40 ms measured for a process with torch loaded) and so its exit status are still to come."""
+    try:
+        with open(f"/proc/{proc.pid}/stat", "rb") as f:
+            stat = f.read()
+    except OSError:  # gone, or no /proc here
+        return not proc.is_alive()
+    fields = stat[stat.rindex(b")") + 2 :].split()
+    return fields[0] in (b"Z", b"X") or bool(int(fields[6]) & PF_EXITING)
+
+
 def optimise_forever(shm_name: str, lock, model_path: str, cost: dict, force_limit_n: float) -> None:
     """The optimisation process: loads the model, then improves the plan until told to stop."""
     import torch  # noqa: PLC0415
@@ -255,14 +272,70 @@ class CutResult:
     rate_cm_s: float  # depth_m / seconds
     optimiser_hz: float | None = None
     missed_deadlines: int = 0
+    p99_period_error_ms: float | None = None  # real clock: the 99th percentile of |period - 1 ms|
     #: the rate from the hand-over on (DeepMPC's first 0.8 s are the stiffness warm-up; the same window for
     #: every controller), None when the cut ends before it or no experimenter's view is available
     rate_after_handover_cm_s: float | None = None
+    #: what went wrong, when something did: the optimiser died and the knife was held, then lifted clear
+    fault: str | None = None
     position: np.ndarray | None = None  # (n, 3) at 100 Hz
     force: np.ndarray | None = None
 
     def summary(self) -> dict:
         return {k: v for k, v in asdict(self).items() if k not in ("position", "force")}
+
+
+class Pacer:
+    """Paces a loop to the wall clock: `wait(k)` sleeps until step k is due. A step that starts more than
+    one period late is a missed deadline; every step's start is kept for the period error."""
+
+    def __init__(self, period_s: float) -> None:
+        self.period, self.t0, self.missed = period_s, None, 0
+        self.starts: list[float] = []
+
+    def wait(self, k: int) -> None:
+        if self.t0 is None:
+            self.t0 = time.perf_counter()
+        lag = self.t0 + k * self.period - time.perf_counter()
+        if lag > 2e-4:
+            time.sleep(lag)
+        elif lag < -self.period:
+            self.missed += 1
+        self.starts.append(time.perf_counter())
+
+    def figures(self) -> dict:
+        periods = np.diff(self.starts)
+        p99 = float(np.percentile(np.abs(periods - self.period), 99)) * 1e3 if len(periods) else 0.0
+        return {"steps": len(self.starts), "missed_deadlines": self.missed, "p99_period_error_ms": p99}
+
+
+def bare_loop(seconds: float, period_s: float) -> dict:
+    """The same pacing with no work in the loop: what the machine's clock and scheduler allow."""
+    pacer = Pacer(period_s)
+    for k in range(round(seconds / period_s)):
+        pacer.wait(k)
+    return pacer.figures()
+
+
+def check_fit(card: dict, backend: Any) -> None:
+    """Refuse, before the arm moves, a model whose inputs are not what this controller on this robot feeds it:
+    the block layout of the optimiser's history, three position and three force axes, and a sampling rate
+    that the robot's control period divides."""
+    problems = []
+    layout = (card.get("block"), card.get("past_blocks"), card.get("future_blocks"))
+    if layout != (B, PAST_BLOCKS, FUTURE_BLOCKS):
+        problems.append(f"blocks (size, past, future) {layout}, not {(B, PAST_BLOCKS, FUTURE_BLOCKS)}")
+    scaling = card.get("scaling") if isinstance(card.get("scaling"), dict) else {}
+    if any(len(scaling.get(key) or ()) != 3 for key in ("position", "force")):
+        problems.append("not three position and three force axes")
+    rate, period = card.get("rate_hz", RATE_HZ), float(backend.limits["control_period_s"])
+    per_sample = 1.0 / (float(rate) * period) if isinstance(rate, int | float) and rate > 0 else 0.0
+    if per_sample < 1.0 or abs(per_sample - round(per_sample)) > 1e-6:
+        problems.append(f"it samples at {rate} Hz, which the robot's {1.0 / period:g} Hz control does not divide")
+    if problems:
+        raise BadInputError(
+            f"the model does not fit {backend.name or type(backend).__name__}'s inputs: {'; '.join(problems)}"
+        )
 
 
 class ControlLoop:
@@ -273,6 +346,8 @@ class ControlLoop:
         self.period = float(backend.limits["control_period_s"])
         self.per_sample = max(1, round(1.0 / (RATE_HZ * self.period)))
         self.limit = float(backend.limits.get("force_limit_n", 30.0))
+        self.optimiser_pid: int | None = None  # of the running DeepMPC optimisation process
+        self.fault_detected: tuple[float, float] | None = None  # (cut time s, perf_counter) the control saw it die
 
     def stiffness(self, params: StiffnessParams, material: str, name: str) -> CutResult:
         """A cut by a stiffness controller alone (the baselines of sec. 3.9)."""
@@ -290,6 +365,10 @@ class ControlLoop:
     ) -> CutResult:
         """A cut by DeepMPC: the optimiser in its own process, this process at 1 kHz."""
         import multiprocessing as mp  # noqa: PLC0415
+
+        from dlrobo_cut.training import load_card  # noqa: PLC0415
+
+        check_fit(load_card(model_path), self.backend)
 
         ctx = mp.get_context("spawn")  # SAPIEN does not survive a fork
         lock = ctx.Lock()
@@ -309,13 +388,21 @@ class ControlLoop:
                 if not proc.is_alive():
                     raise RuntimeError("the DeepMPC optimisation process died while loading the model")
                 time.sleep(0.01)
+            self.optimiser_pid = proc.pid
             state = self.backend.end_effector_state()
-            start = StiffnessController(FIXED, float(state.pose.position[2]), self.period)
+            z_start = float(state.pose.position[2])
+            start = StiffnessController(FIXED, z_start, self.period)
             warm_samples = max(HISTORY, int(round(self.handover_s * RATE_HZ)))
             plan = np.zeros((HORIZON, 3))
             plan_start = [0]
+            retreat: list[Retreat] = []  # the fallback, once the optimiser has died
 
             def command(k: int, s) -> np.ndarray:
+                if not retreat and k % LIVENESS_EVERY == 0 and _ended(proc):
+                    retreat.append(Retreat(s.pose.position, z_start + RETREAT_CLEARANCE_M, self.period))
+                    self.fault_detected = (k * self.period, time.perf_counter())
+                if retreat:
+                    return retreat[0](s.pose.position, s.velocity)
                 sample = k // self.per_sample
                 if sample < warm_samples:
                     return start(s.pose.position, s.velocity)
@@ -332,17 +419,19 @@ class ControlLoop:
                     shared.words[_SAMPLE] = sample
                     shared.words[_ITERS_ON_SAMPLE] = 0
                 if clock == "lockstep" and sample >= HISTORY - 1:
-                    while True:
+                    while not retreat and not _ended(proc):  # a dead optimiser is the fallback's (command)
                         with lock:
                             if shared.words[_ITERS_ON_SAMPLE] >= iterations_per_sample:
                                 return
-                        if not proc.is_alive():
-                            raise RuntimeError("the DeepMPC optimisation process died")
                         time.sleep(2e-5)
 
             t0 = time.perf_counter()
-            result = self._run("DeepMPC", material, command, publish, realtime=clock == "real")
+            done = lambda: bool(retreat) and retreat[0].clear  # noqa: E731
+            result = self._run("DeepMPC", material, command, publish, realtime=clock == "real", done=done)
             wall = time.perf_counter() - t0
+            if retreat:
+                result.fault = (f"the optimisation process died at {self.fault_detected[0]:.3f} s; the knife was "
+                                "held and lifted clear")  # fmt: skip
             with lock:
                 shared.words[_STOP] = 1.0
                 iterations = shared.words[_ITERS_TOTAL]
@@ -359,7 +448,7 @@ class ControlLoop:
             finally:  # even when a second Ctrl-C cuts the wait short
                 shared.close(unlink=True)
 
-    def _run(self, name: str, material: str, command, publish, realtime: bool = False) -> CutResult:
+    def _run(self, name: str, material: str, command, publish, realtime: bool = False, done=None) -> CutResult:
         backend = self.backend
         lab = backend.experimenter()  # a simulator's experimenter says how deep the item is cut
         progress = lab.cut_progress if isinstance(lab, CuttingExperimenter) else None
@@ -369,19 +458,15 @@ class ControlLoop:
         positions, forces = [state.pose.position.copy()], [np.zeros(3)]
         history = np.zeros((HISTORY, 6))
         history[-1, :3] = state.pose.position
-        window, missed, handover = np.zeros(3), 0, None
+        window, handover = np.zeros(3), None
+        pacer = Pacer(self.period) if realtime else None
         handover_sample = int(round(self.handover_s * RATE_HZ))
         if publish is not None:
             publish(0, history)
-        t0 = time.perf_counter()
         steps = int(round(self.max_seconds / self.period))
         for k in range(steps):
-            if realtime:
-                lag = t0 + k * self.period - time.perf_counter()
-                if lag > 2e-4:
-                    time.sleep(lag)
-                elif lag < -self.period:
-                    missed += 1
+            if pacer is not None:
+                pacer.wait(k)
             sent = backend.act(EndEffectorWrench(force=command(k, state)))
             window += sent.force
             state = backend.end_effector_state()
@@ -399,6 +484,8 @@ class ControlLoop:
                         break
                 elif state.pose.position[2] <= BOARD_REACHED_M:
                     break
+                if done is not None and done():
+                    break
                 if publish is not None:
                     publish(len(positions) - 1, history)
         position = np.array(positions)
@@ -414,7 +501,8 @@ class ControlLoop:
             through=severed,
             depth_m=depth,
             rate_cm_s=100.0 * depth / seconds if seconds > 0 else 0.0,
-            missed_deadlines=missed,
+            missed_deadlines=pacer.missed if pacer else 0,
+            p99_period_error_ms=pacer.figures()["p99_period_error_ms"] if pacer else None,
             rate_after_handover_cm_s=None
             if handover is None or seconds <= self.handover_s
             else 100.0 * (depth - handover) / (seconds - self.handover_s),

@@ -162,11 +162,13 @@ class CutTask(Task):
                 None
             ),
             material: Annotated[list[str] | None, typer.Option(help="Materials (repeatable; default: ten).")] = None,
-            trials: Annotated[int, typer.Option(help="Items per material and controller.")] = 3,
+            trials: Annotated[int, typer.Option(help="Items per material and controller.")] = 10,
             seed: Annotated[int, typer.Option(help="Seed of the items.")] = 1000,
             seconds: Annotated[float, typer.Option(parser=finite, help="Longest cut, s.")] = 10.0,
             variety: Annotated[bool, typer.Option(help="Also warm/cold potatoes and other knives.")] = True,
             iterations_per_sample: Annotated[int, typer.Option(help="AdaGrad steps per 10 ms (lockstep).")] = 6,
+            realtime: Annotated[bool, typer.Option(help="Also the real-time figures (idle machine).")] = True,
+            compare: Annotated[Path | None, typer.Option(help="An earlier cut-control.json to show beside.")] = None,
             results: Annotated[Path, typer.Option(help="Where the table and figure go.")] = Path("out/results"),
             json_out: Annotated[Path | None, typer.Option("--json", help="Also write the table as JSON here.")] = None,
         ) -> None:
@@ -175,6 +177,6 @@ class CutTask(Task):
             from dlrobo_cut import commands  # noqa: PLC0415
 
             commands.rates(robot, model or SHIPPED_MODEL, material, trials, seed, seconds, variety,
-                           iterations_per_sample, results, json_out)  # fmt: skip
+                           iterations_per_sample, results, json_out, realtime=realtime, compare=compare)  # fmt: skip
 
         return app

@@ -14,6 +14,7 @@ time, as the thesis counted a stuck controller until its trajectory ended.
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable
 from pathlib import Path
 
@@ -62,20 +63,52 @@ def _stats(results: list) -> dict:
     after = [r.rate_after_handover_cm_s for r in results if r.rate_after_handover_cm_s is not None]
     return {"mean_cm_s": float(a.mean()), "std_cm_s": float(a.std(ddof=1)) if len(a) > 1 else 0.0, "n": len(a),
             "through": sum(r.through for r in results),
-            "after_handover_cm_s": float(np.mean(after)) if after else None}  # fmt: skip
+            "after_handover_cm_s": float(np.mean(after)) if after else None,
+            "rates_cm_s": [round(float(v), 4) for v in a],
+            "faults": sum(r.fault is not None for r in results)}  # fmt: skip
+
+
+def welch_p(a: dict, b: dict) -> float | None:
+    """Two-sided Welch t-test of two controllers' per-item rates (None below two items each or no spread)."""
+    from scipy.stats import ttest_ind  # noqa: PLC0415
+
+    x, y = a["rates_cm_s"], b["rates_cm_s"]
+    if min(len(x), len(y)) < 2 or (np.std(x) == 0 and np.std(y) == 0):
+        return None
+    return float(ttest_ind(x, y, equal_var=False).pvalue)
+
+
+def realtime_figures(loop, model: Path, iterations_per_sample: int) -> dict:
+    """DeepMPC on a nominal potato in real time, the optimiser free-running (as the thesis's ran) and capped
+    as the table's cuts are, beside a bare 1 kHz loop of the same length measured in the same run."""
+    from dlrobo_cut.mpc import bare_loop  # noqa: PLC0415
+
+    backend = loop.backend
+    backend.reset(material="potato")
+    free = loop.deepmpc(str(model), "potato", clock="real", iterations_per_sample=1_000_000)
+    backend.reset(material="potato")
+    capped = loop.deepmpc(str(model), "potato", clock="real", iterations_per_sample=iterations_per_sample)
+    bare = bare_loop(free.seconds, loop.period)
+    return {"optimiser_hz": free.optimiser_hz, "missed_deadlines": free.missed_deadlines,
+            "p99_period_error_ms": free.p99_period_error_ms, "seconds": free.seconds, "rate_cm_s": free.rate_cm_s,
+            "bare_loop_missed_deadlines": bare["missed_deadlines"],
+            "bare_loop_p99_period_error_ms": bare["p99_period_error_ms"],
+            "capped": {"iterations_per_sample": iterations_per_sample, "optimiser_hz": capped.optimiser_hz,
+                       "missed_deadlines": capped.missed_deadlines, "rate_cm_s": capped.rate_cm_s}}  # fmt: skip
 
 
 def measure(
     backend,
     model: Path,
     materials: tuple[str, ...] = MATERIALS,
-    trials: int = 3,
+    trials: int = 10,
     seed: int = 1000,
     max_seconds: float = 10.0,
     variety: bool = True,
     clock: str = "lockstep",
     iterations_per_sample: int = 6,
     log: Callable[[str], None] = print,
+    realtime: bool = True,
 ) -> dict:
     from dlrobo_cut.collect import tune  # noqa: PLC0415
     from dlrobo_cut.mpc import ControlLoop  # noqa: PLC0415
@@ -104,10 +137,13 @@ def measure(
             row["controllers"][controller] = stats
             examples.setdefault(material, {})[controller] = results[0]
             log(f"{material}: {controller} {stats['mean_cm_s']:.2f} cm/s ({stats['through']}/{trials} through)")
+        c = row["controllers"]
+        c["DeepMPC"]["p_value_vs_tuned"] = welch_p(c["DeepMPC"], c["tuned stiffness"])
         row["thesis"] = dict(zip(("tuned stiffness", "DeepMPC"), THESIS[material], strict=True)) if (
             material in THESIS) else None  # fmt: skip
         rows.append(row)
     table = {
+        "robot": f"{backend.name}-{backend.model}" if backend.model else backend.name,
         "rows": rows,
         "tuned_params": {m: p.to_dict() for m, p in tuned.items()},
         "trials": trials,
@@ -128,18 +164,45 @@ def measure(
             for controller in ("tuned stiffness", "DeepMPC"):
                 results = [cut(controller, "potato", {**scene, **extra}) for scene in base]
                 entry["controllers"][controller] = _stats(results)
+            c = entry["controllers"]
+            c["DeepMPC"]["p_value_vs_tuned"] = welch_p(c["DeepMPC"], c["tuned stiffness"])
             thesis = THESIS_VARIETY[condition]
             entry["thesis"] = {"tuned stiffness": thesis[0], "DeepMPC": thesis[1]}
             table["variety"].append(entry)
             c = entry["controllers"]
             log(f"potato, {condition}: tuned {c['tuned stiffness']['mean_cm_s']:.2f}, "
                 f"DeepMPC {c['DeepMPC']['mean_cm_s']:.2f} cm/s")  # fmt: skip
+    if realtime:
+        table["realtime"] = realtime_figures(loop, model, iterations_per_sample)
+        r = table["realtime"]
+        log(f"real time: optimiser {r['optimiser_hz']:.0f} Hz free-running, {r['missed_deadlines']} missed deadlines "
+            f"(bare 1 kHz loop {r['bare_loop_missed_deadlines']})")  # fmt: skip
     table["examples"] = examples  # not serialised; for the figure
     return table
 
 
+def earlier_run(path: Path) -> dict:
+    """The four-hardest means and robot of an earlier `cut rates` JSON, to show beside a new run."""
+    from dlrobo.errors import BadInputError  # noqa: PLC0415
+
+    try:
+        data = json.loads(Path(path).read_text())
+        hardest = {c: float(data["hardest"][c]) for c in CONTROLLERS}
+    except FileNotFoundError:
+        raise BadInputError(f"--compare: {path} does not exist") from None
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise BadInputError(f"--compare: {path} is not a cut-control.json with the four hardest ({exc})") from None
+    return {"file": str(path), "robot": data.get("robot", "pr2-point-mass"), "hardest": hardest,
+            "trials": data.get("trials")}  # fmt: skip
+
+
 def _fmt(v: float | None) -> str:
     return "-" if v is None else f"{v:.1f}"
+
+
+def _p(entry: dict) -> str:
+    p = entry.get("p_value_vs_tuned")
+    return "-" if p is None else f"{p:.2g}"
 
 
 def _fmt2(v: float | None) -> str:
@@ -150,7 +213,8 @@ def markdown(table: dict, command: str) -> str:
     lines = [
         "# Cutting rates: DeepMPC against stiffness control (thesis Fig. 3.8, sec. 3.9.1)",
         "",
-        "Produced by `dlrobo cut rates` on the simulated PR2's cutting station. Rate: the knife's vertical",
+        f"Produced by `dlrobo cut rates` on the simulated robot `{table.get('robot', 'pr2')}`'s cutting station. "
+        "Rate: the knife's vertical",
         "travel through the item (how deep the item is cut) divided by the time taken from the start, 1.5 cm",
         f"above the item, cm/s; a cut that does not sever the item within {table['max_seconds']:.0f} s counts with",
         "its depth over the whole time. Each cell: mean +- standard",
@@ -159,8 +223,10 @@ def markdown(table: dict, command: str) -> str:
         "the text gives the tuned-stiffness and DeepMPC means of four materials, the figure's others are only drawn).",
         f"DeepMPC: the optimiser in its own process, {_clock(table)}.",
         "",
-        "| material | generic stiffness | tuned stiffness | DeepMPC | thesis tuned | thesis DeepMPC |",
-        "|---|---|---|---|---|---|",
+        "p: two-sided Welch t-test of DeepMPC's per-item rates against the tuned stiffness controller's.",
+        "",
+        "| material | generic stiffness | tuned stiffness | DeepMPC | p | thesis tuned | thesis DeepMPC |",
+        "|---|---|---|---|---|---|---|",
     ]
     for r in table["rows"]:
         cells = [
@@ -169,8 +235,8 @@ def markdown(table: dict, command: str) -> str:
             for c in CONTROLLERS
         ]
         th = r["thesis"] or {}
-        lines.append(f"| {r['material']} | {' | '.join(cells)} | {_fmt(th.get('tuned stiffness'))} | "
-                     f"{_fmt(th.get('DeepMPC'))} |")  # fmt: skip
+        lines.append(f"| {r['material']} | {' | '.join(cells)} | {_p(r['controllers']['DeepMPC'])} | "
+                     f"{_fmt(th.get('tuned stiffness'))} | {_fmt(th.get('DeepMPC'))} |")  # fmt: skip
     lines += [
         "",
         "From the hand-over on (DeepMPC's first 0.8 s are the stiffness warm-up that fills the model's history):",
@@ -190,20 +256,38 @@ def markdown(table: dict, command: str) -> str:
             f"- The four hardest (lemon, potato, thick carrot, apple): tuned stiffness {h['tuned stiffness']:.2f}, "
             f"DeepMPC {h['DeepMPC']:.2f} cm/s ({h['DeepMPC'] / h['tuned stiffness']:.1f}x; thesis 1.5 -> 5.1, 3.4x).",
         ]
+    if table.get("earlier"):
+        e = table["earlier"]
+        tuned, mpc = e["hardest"]["tuned stiffness"], e["hardest"]["DeepMPC"]
+        lines.append(f"- Before, on `{e['robot']}` ({e['file']}), the four hardest: tuned stiffness {tuned:.2f}, "
+                     f"DeepMPC {mpc:.2f} cm/s ({mpc / tuned:.1f}x).")  # fmt: skip
     if table.get("variety"):
         lines += [
             "",
             "## Potatoes under other conditions (sec. 3.9.1), with the room-temperature potato's tuned controller",
             "",
-            "| condition | tuned stiffness | DeepMPC | thesis tuned | thesis DeepMPC |",
-            "|---|---|---|---|---|",
+            "| condition | tuned stiffness | DeepMPC | p | thesis tuned | thesis DeepMPC |",
+            "|---|---|---|---|---|---|",
         ]
         for e in table["variety"]:
             c = e["controllers"]
             cells = [f"{c[k]['mean_cm_s']:.2f} +- {c[k]['std_cm_s']:.2f} ({c[k]['through']})"
                      for k in ("tuned stiffness", "DeepMPC")]  # fmt: skip
-            lines.append(f"| {e['condition']} | {' | '.join(cells)} | {_fmt(e['thesis']['tuned stiffness'])} | "
-                         f"{_fmt(e['thesis']['DeepMPC'])} |")  # fmt: skip
+            lines.append(f"| {e['condition']} | {' | '.join(cells)} | {_p(c['DeepMPC'])} | "
+                         f"{_fmt(e['thesis']['tuned stiffness'])} | {_fmt(e['thesis']['DeepMPC'])} |")  # fmt: skip
+    if table.get("realtime"):
+        r, cap = table["realtime"], table["realtime"]["capped"]
+        lines += [
+            "",
+            "## Real time (`--clock real`, one nominal potato; a benchmark: the machine must be idle)",
+            "",
+            f"- The optimiser free-running beside the 1 kHz loop: {r['optimiser_hz']:.0f} AdaGrad iterations/s "
+            f"(thesis ~1.2 kHz); capped at {cap['iterations_per_sample']} a 10 ms sample as in the table: "
+            f"{cap['optimiser_hz']:.0f}/s.",
+            f"- The control loop over {r['seconds']:.2f} s: {r['missed_deadlines']} missed deadlines, p99 period error "
+            f"{r['p99_period_error_ms']:.3f} ms; a bare 1 kHz loop of the same length in the same run: "
+            f"{r['bare_loop_missed_deadlines']} missed, p99 {r['bare_loop_p99_period_error_ms']:.3f} ms.",
+        ]
     lines += ["", f"Tuned stiffness parameters (grid search): `{table['tuned_params']}`.", "",
               f"Command: `{command}`", ""]  # fmt: skip
     return "\n".join(lines)

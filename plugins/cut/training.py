@@ -21,6 +21,7 @@ import torch
 from dlrobo import distributed
 from dlrobo.errors import BadInputError
 from dlrobo.files import atomic_write_bytes, atomic_write_json
+from dlrobo_cut.collect import RATE_HZ
 from dlrobo_cut.data import FUTURE_BLOCKS, PAST_BLOCKS, B, Cut, Scaling, chain, split, to_blocks, windows
 from dlrobo_cut.model import DeepMPC, lbfgs, rollout_loss, weight_decay
 
@@ -257,25 +258,35 @@ def save_model(path: Path, model: DeepMPC, scaling: Scaling, card: dict) -> Path
     atomic_write_bytes(path, save({k: v.contiguous() for k, v in state.items()}))
     atomic_write_json(
         path.with_suffix(".json"),
-        {**card, "format": FORMAT, "version": VERSION, "sizes": model.sizes, "block": B,
+        {**card, "format": FORMAT, "version": VERSION, "sizes": model.sizes, "rate_hz": RATE_HZ, "block": B,
          "past_blocks": PAST_BLOCKS, "future_blocks": FUTURE_BLOCKS, "scaling": scaling.to_dict(),
          "units": "inputs: positions relative to the previous block's last (m), forces (N); outputs: m"},
     )  # fmt: skip
     return path
 
 
-def load_model(path: Path) -> tuple[DeepMPC, dict]:
-    """A saved model (scaling folded in: it takes metres and newtons) and its card."""
-    from safetensors.torch import load  # noqa: PLC0415
-
+def load_card(path: Path) -> dict:
+    """A saved model's JSON card alone (no torch): what the model expects of its inputs."""
     path = Path(path).with_suffix(".safetensors")
     card_path = path.with_suffix(".json")
     if not path.is_file() or not card_path.is_file():
         raise BadInputError(f"model not found: {path} with its .json card")
     try:
         card = json.loads(card_path.read_text())
-        if card.get("format") != FORMAT:
-            raise ValueError(f"format {card.get('format')!r} is not {FORMAT}")
+        if not isinstance(card, dict) or card.get("format") != FORMAT:
+            raise ValueError(f"format {card.get('format') if isinstance(card, dict) else None!r} is not {FORMAT}")
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise BadInputError(f"model {path} is corrupt or incompatible: {exc}") from None
+    return card
+
+
+def load_model(path: Path) -> tuple[DeepMPC, dict]:
+    """A saved model (scaling folded in: it takes metres and newtons) and its card."""
+    from safetensors.torch import load  # noqa: PLC0415
+
+    card = load_card(path)
+    path = Path(path).with_suffix(".safetensors")
+    try:
         model = DeepMPC(**card["sizes"])
         state = load(path.read_bytes())
         missing = [k for k in model.state_dict() if not k.startswith("D_") and k not in state]

@@ -109,6 +109,7 @@ class PR2Backend(SapienTabletopBackend, ForceArm):
 
         self.library = load_library(self.options.get("materials_file"))
         arm = self.options.get("cutting_arm", "articulated")
+        self.model = arm  # what reports name the robot by (the table's arm is articulated either way)
         if arm == "articulated":
             self.station = ArmStation(arm_spec(), np.array(CUTTING_BOARD_AT), np.array(CUTTING_SEED))
         elif arm == "point-mass":
