@@ -53,10 +53,13 @@ def test_collect_needs_force_control_and_a_known_knife(app, tmp_path):
 def test_eval_writes_every_row_of_table_3_1(app, cuts_tiny, tmp_path):
     results = tmp_path / "results"
     args = ["cut", "eval", "--data", str(cuts_tiny), "--work", str(tmp_path / "work"), "--results", str(results),
-            "--iterations", "3", "--json", str(tmp_path / "t.json")]  # fmt: skip
+            "--iterations", "3", "--json", str(tmp_path / "t.json"),
+            "--compare", str(Path(__file__).parents[1] / "docs" / "results" / "cut-prediction.json")]  # fmt: skip
     result = runner.invoke(app, args)
     assert result.exit_code == 0, result.output
     table = json.loads((results / "cut-prediction.json").read_text())
+    assert table["robot"].startswith("pr2") and "DeepMPC" in table["earlier"]["mean_mm"]
+    assert "- Before, on `" in (results / "cut-prediction.md").read_text()
     names = [r["name"] for r in table["rows"]]
     assert "DeepMPC" in names and "Recurrent deep" in names and len(names) == 10
     for row in table["rows"]:

@@ -205,6 +205,7 @@ def collect(
         "version": VERSION,
         "rate_hz": RATE_HZ,
         "robot": robot,
+        "robot_model": backend.model,  # what the robot was modelled as (e.g. the PR2's articulated arm)
         "knife": knife,
         "seed": seed,
         "preset": preset,

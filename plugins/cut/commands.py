@@ -71,7 +71,7 @@ def train(data: Path, out: Path, iterations: int, seed: int) -> Path:
         "command": command_line(),
         "data": str(data),
         "data_fingerprint": prepared.fingerprint,
-        "robot": _manifest(data).get("robot"),  # the robot whose cuts it learnt
+        "robot": _robot(data),  # the robot whose cuts it learnt
         "cuts": len(cutset.cuts),
         "skipped": cutset.skipped,
         "split_seed": seed,
@@ -87,10 +87,11 @@ def train(data: Path, out: Path, iterations: int, seed: int) -> Path:
 
 
 def evaluate(data: Path, work: Path, results: Path, json_out: Path | None, iterations: int, seed: int,
-             workers: Pool | None = None) -> dict:  # fmt: skip
+             workers: Pool | None = None, compare: Path | None = None) -> dict:  # fmt: skip
     from dlrobo_cut.evaluate import run, train_side_by_side  # noqa: PLC0415
-    from dlrobo_cut.report import write  # noqa: PLC0415
+    from dlrobo_cut.report import earlier_run, write  # noqa: PLC0415
 
+    earlier = earlier_run(compare) if compare is not None else None
     start = time.perf_counter()
     prepared, cutset = _prepared(data, seed)
     if workers is not None and (workers.processes > 1 or workers.ray):
@@ -98,7 +99,9 @@ def evaluate(data: Path, work: Path, results: Path, json_out: Path | None, itera
         train_side_by_side(data, work, iterations, seed, workers, console.print)
     table = run(prepared, work, iterations, seed, console.print)
     table.update({"command": command_line(), "data": str(data), "skipped": cutset.skipped,
-                  "seconds": round(time.perf_counter() - start, 1)})  # fmt: skip
+                  "robot": _robot(data), "seconds": round(time.perf_counter() - start, 1)})  # fmt: skip
+    if earlier is not None:
+        table["earlier"] = earlier
     paths = write(table, results)
     if json_out is not None:
         atomic_write_json(json_out, table)
@@ -177,11 +180,14 @@ def _cutting_backend(robot: str, materials: Path | None):
     return backend
 
 
-def _manifest(data: Path) -> dict:
+def _robot(data: Path) -> str | None:
+    """The robot a cut collection was recorded on, with what it was modelled as (e.g. "pr2-articulated")."""
     try:
-        return json.loads((Path(data) / "manifest.json").read_text())
+        manifest = json.loads((Path(data) / "manifest.json").read_text())
     except (OSError, ValueError):
-        return {}
+        return None
+    robot, model = manifest.get("robot"), manifest.get("robot_model")
+    return f"{robot}-{model}" if robot and model else robot
 
 
 def station_experimenter(backend):

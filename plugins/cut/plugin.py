@@ -90,11 +90,12 @@ class CutTask(Task):
             seed: Annotated[int, typer.Option(help="Seed of the split and the initial weights.")] = 0,
             workers: Annotated[int, typer.Option(help="Deep models trained side by side, one process each.")] = 1,
             ray: Annotated[str | None, typer.Option(help=RAY_HELP)] = None,
+            compare: Annotated[Path | None, typer.Option(help="An earlier cut-prediction.json to show beside.")] = None,
         ) -> None:
             """Prediction error against horizon for every model (Fig. 3.7, Table 3.1)."""
             from dlrobo_cut import commands  # noqa: PLC0415
 
-            commands.evaluate(data, work, results, json_out, iterations, seed, Pool(workers, ray))
+            commands.evaluate(data, work, results, json_out, iterations, seed, Pool(workers, ray), compare)
 
         @app.command("predict")
         def predict(

@@ -2,10 +2,10 @@
 Fig. 3.8), and its robustness to temperature and knives (sec. 3.9.1).
 
 Controllers (sec. 3.9's baselines): one class-generic stiffness controller for every material (the data
-collection's fixed-parameter controller), a stiffness controller tuned per material (the fastest of the
-collection's tuning grid that cuts the nominal item through), and DeepMPC with the shipped model. The
-clustered controllers of Gemici and Saxena are not built. Every controller cuts the same items: per
-material, `trials` items drawn for the seed (size 0.85-1.15, toughness 0.8-1.25, 17-23 C, as in the
+collection's fixed-parameter controller), a stiffness controller tuned per material as the thesis tuned
+its (`tune_for_class`: the fastest of a fixed grid that severs every tuning item), and DeepMPC with
+the shipped model. The clustered controllers of Gemici and Saxena are not built. Every controller cuts
+the same items: per material, `trials` items drawn for the seed (size 0.85-1.15, toughness 0.8-1.25, 17-23 C, as in the
 collection). Rate: the knife's vertical travel through the item divided by the time taken (sec. 3.9),
 judged by how deep the simulator says the item is cut, so a knife that slides off the item's side gains
 nothing; a cut that does not sever the item within `max_seconds` counts with its depth over the whole
@@ -56,6 +56,34 @@ def items(material: str, trials: int, seed: int) -> list[dict]:
         out.append({"size": float(rng.uniform(0.85, 1.15)), "toughness": float(rng.uniform(0.8, 1.25)),
                     "temperature_c": float(20.0 + rng.uniform(-3.0, 3.0))})  # fmt: skip
     return out
+
+
+#: The tuned baseline is tuned as the thesis's was (sec. 3.9: "a good (>90%) rate of success"), on items of
+#: the class drawn with a seed of their own before the experiment, never the test items: the fastest entry
+#: of the collection's fixed grid that severs every tuning item.
+TUNING_SEED, TUNING_ITEMS = 77, 3
+
+
+def tune_for_class(loop, material: str) -> tuple[StiffnessParams, dict]:
+    """The grid's fastest controller that cuts every tuning item of `material` through (else the one that
+    severs most, then the fastest); an entry is dropped at its first failure. Returns it and a summary."""
+    from dlrobo_cut.controllers import TUNING_GRID  # noqa: PLC0415
+
+    backend, best, best_key = loop.backend, FIXED, None
+    scenes = items(material, TUNING_ITEMS, TUNING_SEED)
+    for params in TUNING_GRID:
+        rates, through = [], 0
+        for scene in scenes:
+            backend.reset(material=material, **scene)
+            result = loop.stiffness(params, material, "tuning")
+            rates.append(result.rate_cm_s)
+            through += result.through
+            if not result.through:
+                break
+        key = (through, float(np.mean(rates)))
+        if best_key is None or key > best_key:
+            best, best_key = params, key
+    return best, {"through": best_key[0], "of": len(scenes), "mean_cm_s": best_key[1]}
 
 
 def _stats(results: list) -> dict:
@@ -110,15 +138,15 @@ def measure(
     log: Callable[[str], None] = print,
     realtime: bool = True,
 ) -> dict:
-    from dlrobo_cut.collect import tune  # noqa: PLC0415
     from dlrobo_cut.mpc import ControlLoop  # noqa: PLC0415
 
     loop = ControlLoop(backend, max_seconds)
     tuned: dict[str, StiffnessParams] = {}
+    tuning: dict[str, dict] = {}
 
     def tuned_for(material: str) -> StiffnessParams:
         if material not in tuned:
-            tuned[material] = tune(backend, material, max_seconds)
+            tuned[material], tuning[material] = tune_for_class(loop, material)
         return tuned[material]
 
     def cut(controller: str, material: str, scene: dict):
@@ -146,6 +174,12 @@ def measure(
         "robot": f"{backend.name}-{backend.model}" if backend.model else backend.name,
         "rows": rows,
         "tuned_params": {m: p.to_dict() for m, p in tuned.items()},
+        "tuning": {
+            "seed": TUNING_SEED,
+            "items": TUNING_ITEMS,
+            "criterion": "fastest grid entry severing every tuning item",
+            "chosen": tuning,
+        },  # fmt: skip
         "trials": trials,
         "seed": seed,
         "max_seconds": max_seconds,
@@ -288,7 +322,10 @@ def markdown(table: dict, command: str) -> str:
             f"{r['p99_period_error_ms']:.3f} ms; a bare 1 kHz loop of the same length in the same run: "
             f"{r['bare_loop_missed_deadlines']} missed, p99 {r['bare_loop_p99_period_error_ms']:.3f} ms.",
         ]
-    lines += ["", f"Tuned stiffness parameters (grid search): `{table['tuned_params']}`.", "",
+    tuning = table.get("tuning") or {}
+    lines += ["", f"Tuned stiffness (sec. 3.9's criterion: the fixed grid's fastest that severs every one of "
+              f"{tuning.get('items', '?')} tuning items of the class, drawn with seed {tuning.get('seed', '?')}, "
+              f"never the test items): `{table['tuned_params']}`.", "",
               f"Command: `{command}`", ""]  # fmt: skip
     return "\n".join(lines)
 

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
+from dlrobo.errors import BadInputError
 from dlrobo.files import atomic_write_bytes, atomic_write_json, figure_png
 from dlrobo_cut.evaluate import THESIS
 
@@ -41,6 +43,7 @@ def markdown(table: dict) -> str:
         f"- DeepMPC vs its randomly initialised self: {100 * (1 - ours['mean_mm'] / random_init['mean_mm']):.0f}% "
         "lower (thesis 36%).",
         f"- Lowest upper bound of the 95% interval: {lowest_high['name']} ({lowest_high['ci95_high_mm']:.2f} mm).",
+        *_earlier(table),
         *_gp_kernel(table),
         "",
         *_by_setting(table),
@@ -52,6 +55,29 @@ def markdown(table: dict) -> str:
         "",
     ]
     return "\n".join(lines)
+
+
+EARLIER_ROWS = ("DeepMPC", "Recurrent deep", "DeepMPC, random init", "5-NN")
+
+
+def earlier_run(path: Path) -> dict:
+    """A few models' mean 0.5 s errors and the robot of an earlier `cut eval` JSON, to show beside a new run."""
+    try:
+        data = json.loads(Path(path).read_text())
+        means = {r["name"]: float(r["mean_mm"]) for r in data["rows"] if r["name"] in EARLIER_ROWS}
+    except FileNotFoundError:
+        raise BadInputError(f"--compare: {path} does not exist") from None
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise BadInputError(f"--compare: {path} is not a cut-prediction.json ({exc})") from None
+    return {"file": str(path), "robot": data.get("robot") or "pr2-point-mass", "mean_mm": means}
+
+
+def _earlier(table: dict) -> list[str]:
+    e = table.get("earlier")
+    if not e:
+        return []
+    cells = ", ".join(f"{name} {mm:.2f}" for name, mm in e["mean_mm"].items())
+    return [f"- Before, on `{e['robot']}` ({e['file']}): {cells} mm at 0.5 s."]
 
 
 def _gp_kernel(table: dict) -> list[str]:
