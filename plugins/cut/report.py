@@ -19,7 +19,7 @@ def markdown(table: dict) -> str:
         "Produced by `dlrobo cut eval`. Each model gets 0.7 s of past positions and forces and 0.5 s of future",
         "forces and predicts the knife's trajectory; L2 distance to the recorded one at 0.5 s, in mm.",
         f"Ours: {table['train_cuts']}/{table['val_cuts']}/{table['test_cuts']} train/validation/test cuts recorded by",
-        "`dlrobo cut collect` on the simulated PR2 (20 materials, class-balanced split), "
+        f"`dlrobo cut collect` on the simulated `{table.get('robot') or 'pr2'}` (20 materials, class-balanced split), "
         f"{table['test_windows']} test windows; thesis: 1488 real PR2 cuts.",
         "95% interval: 2.5th to 97.5th percentile of the test windows' errors. Time: one window's 0.5 s",
         "prediction, a window at a time, on this 2-core CPU machine (the thesis's MATLAB timings are not comparable).",
