@@ -212,8 +212,19 @@ def test_ctrl_c_during_a_cut_stops_both_processes_in_one_line(tmp_path):
     cmd = [sys.executable, "-m", "dlrobo", "cut", "run", "--material", "potato", "--seconds", "30"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
     children = Path(f"/proc/{proc.pid}/task/{proc.pid}/children")
+
+    def optimiser_started() -> bool:  # a child that is not multiprocessing's resource tracker
+        for pid in children.read_text().split():
+            try:
+                cmdline = Path(f"/proc/{pid}/cmdline").read_bytes()
+            except OSError:
+                continue
+            if b"resource_tracker" not in cmdline:
+                return True
+        return False
+
     deadline = time.monotonic() + 120
-    while proc.poll() is None and time.monotonic() < deadline and not children.read_text().split():
+    while proc.poll() is None and time.monotonic() < deadline and not optimiser_started():
         time.sleep(0.05)  # until the optimisation process has been started
     time.sleep(0.5)
     os.killpg(proc.pid, signal.SIGINT)

@@ -193,16 +193,18 @@ class Shared:
 
 
 def _start_ignoring_ctrl_c(proc) -> None:
-    """Start `proc` with SIGINT ignored from its first instruction (a spawned Python keeps an ignored SIGINT
-    ignored), so that Ctrl-C, which reaches the whole process group, leaves the stopping to this process."""
+    """Start `proc` with SIGINT blocked, so that Ctrl-C, which reaches the whole process group, leaves the
+    stopping to this process: the child inherits the block across exec and ignores SIGINT before it
+    unblocks it (`optimise_forever`); here a Ctrl-C during the start stays pending and is delivered right
+    after it to the normal handler (ignoring it here instead would lose one that lands in the window)."""
     if threading.current_thread() is not threading.main_thread():
         proc.start()
         return
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     try:
         proc.start()
     finally:
-        signal.signal(signal.SIGINT, previous)
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
 
 
 PF_EXITING = 0x4  # Linux's task flag for a process that is being torn down
@@ -223,6 +225,8 @@ def _ended(proc) -> bool:
 
 def optimise_forever(shm_name: str, lock, model_path: str, cost: dict, force_limit_n: float) -> None:
     """The optimisation process: loads the model, then improves the plan until told to stop."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the control process stops this one (see _start_ignoring_ctrl_c)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
     import torch  # noqa: PLC0415
 
     from dlrobo_cut.training import load_model  # noqa: PLC0415
