@@ -154,6 +154,9 @@ class CutTask(Task):
                 f"{r['controller']} cut {material}: {100 * r['depth_m']:.1f} cm in {r['seconds']:.2f} s, "
                 f"{r['rate_cm_s']:.2f} cm/s, {'through' if r['through'] else 'not through'}{extra}{missed}"
             )
+            if r.get("fault"):  # the knife is safe, but the cut did not go as asked
+                typer.echo(f"error: {r['fault']}", err=True)
+                raise typer.Exit(1)
 
         @app.command("rates")
         def rates(
