@@ -43,6 +43,17 @@ TUNING_GRID = [
 ]
 
 
+def spring(kx: float, kz: float, x_target: float, z_target: float, position: np.ndarray, velocity: np.ndarray):
+    """(F_x, F_y, F_z): springs of stiffness kx, kz towards the targets, damped at ZETA, Y held at 0."""
+    return np.array(
+        [
+            kx * (x_target - position[0]) - 2 * ZETA * math.sqrt(kx * MASS_KG) * velocity[0],
+            y_hold(position[1], velocity[1]),
+            kz * (z_target - position[2]) - 2 * ZETA * math.sqrt(kz * MASS_KG) * velocity[2],
+        ]
+    )
+
+
 def y_hold(y: float, vy: float) -> float:
     """The spring that holds the knife's Y (normal to the blade) at 0, N."""
     return -KY_N_M * y - 2 * ZETA * math.sqrt(KY_N_M * MASS_KG) * vy
@@ -66,13 +77,7 @@ class StiffnessController:
     def __call__(self, position: np.ndarray, velocity: np.ndarray) -> np.ndarray:
         p = self.params
         x_target = SAW_AMPLITUDE_M * math.sin(2.0 * math.pi * self.phase)
-        force = np.array(
-            [
-                p.kx * (x_target - position[0]) - 2 * ZETA * math.sqrt(p.kx * MASS_KG) * velocity[0],
-                y_hold(position[1], velocity[1]),
-                p.kz * (self.z_target - position[2]) - 2 * ZETA * math.sqrt(p.kz * MASS_KG) * velocity[2],
-            ]
-        )
+        force = spring(p.kx, p.kz, x_target, self.z_target, position, velocity)
         stroke = int(2.0 * self.phase)
         self.phase += p.freq_hz * self.period
         self.z_target = max(Z_FLOOR_M, self.z_target - p.rate_m_s * self.period)
@@ -100,11 +105,4 @@ class Retreat:
         if self.t > RETREAT_HOLD_S:
             self.z_target = min(self.clear_z, self.z_target + RETREAT_SPEED_M_S * self.period)
         self.clear = self.z_target >= self.clear_z and position[2] >= self.clear_z - 2e-3
-        kx, kz = FIXED.kx, FIXED.kz
-        return np.array(
-            [
-                kx * (self.x - position[0]) - 2 * ZETA * math.sqrt(kx * MASS_KG) * velocity[0],
-                y_hold(position[1], velocity[1]),
-                kz * (self.z_target - position[2]) - 2 * ZETA * math.sqrt(kz * MASS_KG) * velocity[2],
-            ]
-        )
+        return spring(FIXED.kx, FIXED.kz, self.x, self.z_target, position, velocity)
