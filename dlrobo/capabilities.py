@@ -99,11 +99,15 @@ class Vehicle(Protocol):
     """`mavlink_vehicle`: a vehicle reached over MAVLink: its camera, its state, position targets.
 
     `camera_model`: the camera's intrinsics and mounting (a mapping of CameraModel's fields);
-    `link_errors`, `image_retries`: counts of bad frames dropped and of camera images asked for again."""
+    `link_errors`, `image_retries`: counts of bad frames dropped and of camera images asked for again;
+    `signed`: whether the link signs and checks MAVLink 2 signatures, `signature_drops`: messages dropped
+    for a missing, wrong or replayed signature."""
 
     camera_model: ClassVar[Mapping[str, float]]
     link_errors: int
     image_retries: int
+    signed: bool
+    signature_drops: int
 
     def reset(self, **scene: Any) -> None: ...
 

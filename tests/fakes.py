@@ -65,7 +65,8 @@ class VehicleBackend(Backend, Vehicle):
     kind = "aerial_vehicle"
     capabilities = frozenset({"mavlink_vehicle"})
     camera_model = MappingProxyType({"width": 32, "height": 24, "fov_x_rad": 1.0, "pitch_rad": 0.0})
-    link_errors = image_retries = 0
+    link_errors = image_retries = signature_drops = 0
+    signed = False
 
     def fly_to(self, target):
         raise NotBuiltError("this fake vehicle does not fly")

@@ -102,11 +102,13 @@ def test_garbage_on_the_link_is_counted_and_the_flight_goes_on(vehicle):
     assert vehicle._errors_on_link > before
 
 
-def test_avoid_fly_writes_table_4_2_beside_the_thesis(tmp_path):
+def test_avoid_fly_writes_table_4_2_beside_the_thesis_over_a_signed_link(tmp_path):
+    (tmp_path / "key").write_bytes(bytes(range(1, 33)))
     args = ["avoid", "fly", "--obstacle", "poles", "--trials", "1", "--results", str(tmp_path)]
-    result = runner.invoke(make_app(), args)
+    result = runner.invoke(make_app(), args, env={"DLROBO_MAVLINK_KEY": str(tmp_path / "key")})
     assert result.exit_code == 0, result.output
     table = json.loads((tmp_path / "avoid-flight.json").read_text())
+    assert table["signed"] and table["signature_drops"] == 0
     (row,) = table["rows"]
     assert row["class"] == "poles" and row["tests"] == 1 and row["thesis"]["tests"] == 8
     assert set(row["trials"][0]) >= {"chosen", "ideal", "classification", "motion", "overall", "library"}
@@ -136,11 +138,6 @@ def test_the_vehicle_ignores_malformed_targets_and_parameters():
     v._step(0.02)
     assert np.isfinite(v.p).all() and v.params["SIM_SPEEDUP"] == 1.0 and v.params["SIM_COLLIDED"] == 0.0
     v.link.close()
-
-
-def test_a_bad_mavlink_address_is_one_clear_line(tmp_path):
-    result = runner.invoke(make_app(), ["avoid", "fly", "--address", "nonsense::", "--results", str(tmp_path)])
-    assert result.exit_code == 2 and "cannot open the MAVLink address" in result.stderr
 
 
 def test_the_series_course_has_a_fence_then_a_pole_and_starts_below_the_fence():

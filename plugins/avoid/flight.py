@@ -200,8 +200,8 @@ def trials(
     timing = {"frame_s": float(np.median([t["frame_s"] for t in every])),
               "detect_s": float(np.median([t["detect_s"] for t in every]))}  # fmt: skip
     return {"rows": rows, "total": {"tests": total, **summary}, "timing": timing, "threshold": threshold, "seed": seed,
-            "link_errors": vehicle.link_errors, "image_retries": vehicle.image_retries,
-            "examples": examples}  # fmt: skip
+            "link_errors": vehicle.link_errors, "image_retries": vehicle.image_retries, "signed": vehicle.signed,
+            "signature_drops": vehicle.signature_drops, "examples": examples}  # fmt: skip
 
 
 #: Fig. 4.8: the fence and pole models run on every frame, a motion must be safe under both
@@ -248,7 +248,7 @@ def series(vehicle, detect, runs: int, seed: int, threshold: int, speedup: float
         log(f"course {k + 1}/{runs}: {' -> '.join(steps)}; {outcome} after {travelled:.1f} m")
     return {"runs": results, "success": float(np.mean([r["outcome"] == "through" for r in results])),
             "threshold": threshold, "seed": seed, "course_m": COURSE_M, "link_errors": vehicle.link_errors,
-            "example": example}  # fmt: skip
+            "signed": vehicle.signed, "signature_drops": vehicle.signature_drops, "example": example}  # fmt: skip
 
 
 def series_markdown(table: dict, command: str) -> str:
@@ -343,8 +343,10 @@ def markdown(table: dict, command: str) -> str:
         f"| total | {tot['tests']} / 53 | {tot['classification']:.2f} / 1.00 | {tot['motion']:.2f} / 0.962 | "
         f"{tot['overall']:.2f} / 0.962 | {tot['library']:.2f} | {tot['blind']:.2f} | | |",
         "",
-        f"A motion is unsafe from {table['threshold']} obstacle pixels inside its mask; MAVLink link errors "
-        f"{table['link_errors']}, image re-requests {table['image_retries']}. Median time from the request to a",
+        f"A motion is unsafe from {table['threshold']} obstacle pixels inside its mask. MAVLink 2 link "
+        f"{'signed' if table['signed'] else 'unsigned'}: link errors {table['link_errors']}, messages dropped for "
+        f"their signature {table['signature_drops']}, image re-requests {table['image_retries']}.",
+        "Median time from the request to a",
         f"decoded frame (rendered by the simulator, sent in chunks over MAVLink) {table['timing']['frame_s']:.2f} s;",
         f"labelling it (features, spiking BP on the emulator) {table['timing']['detect_s']:.3f} s.",
         "",

@@ -153,6 +153,13 @@ class AvoidTask(Task):
             address: Annotated[
                 str | None, typer.Option(help="MAVLink address (default: the simulator on loopback).")
             ] = (None),
+            signing_key: Annotated[
+                Path | None,
+                typer.Option(
+                    envvar="DLROBO_MAVLINK_KEY",
+                    help="MAVLink 2 signing key file (32 bytes): sign the link, accept only signed messages.",
+                ),
+            ] = None,
             obstacle: Annotated[list[str] | None, typer.Option(help="Obstacle classes (trees, fences, poles).")] = None,
             trials: Annotated[int, typer.Option(help="Flights per class.")] = 10,
             seed: Annotated[int, typer.Option(help="Seed of the scenes.")] = 0,
@@ -172,7 +179,7 @@ class AvoidTask(Task):
         ) -> None:
             """Fly the aerial robot through obstacles, steering by the manoeuvre library (Table 4.2)."""
             registry = registry_of(ctx)
-            options = {} if address is None else {"address": address}
+            options = {k: v for k, v in (("address", address), ("signing_key", signing_key)) if v is not None}
             vehicle = open_backend(robot, self.needs["robot"], command="dlrobo avoid fly", registry=registry,
                                    **options)  # fmt: skip
             chip = task.chip(ctx, compute, "dlrobo avoid fly", cardinality)
