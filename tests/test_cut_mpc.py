@@ -213,13 +213,13 @@ def test_ctrl_c_during_a_cut_stops_both_processes_in_one_line(tmp_path):
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
     children = Path(f"/proc/{proc.pid}/task/{proc.pid}/children")
 
-    def optimiser_started() -> bool:  # a child that is not multiprocessing's resource tracker
-        for pid in children.read_text().split():
+    def optimiser_started() -> bool:  # a spawned multiprocessing child (not the resource tracker, nor a
+        for pid in children.read_text().split():  # library's short-lived helper such as ldconfig)
             try:
                 cmdline = Path(f"/proc/{pid}/cmdline").read_bytes()
             except OSError:
                 continue
-            if b"resource_tracker" not in cmdline:
+            if b"spawn_main" in cmdline:
                 return True
         return False
 

@@ -443,8 +443,10 @@ class ControlLoop:
             return result
         finally:
             try:
-                with lock:
-                    shared.words[_STOP] = 1.0
+                held = lock.acquire(timeout=1.0)  # a Ctrl-C inside `acquire` may have left it taken: no hang
+                shared.words[_STOP] = 1.0  # one aligned word: the optimiser reads it whole either way
+                if held:
+                    lock.release()
                 if proc.pid is not None:  # started
                     proc.join(timeout=10)
                     if proc.is_alive():
