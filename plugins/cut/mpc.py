@@ -30,6 +30,7 @@ width (2 cm: the 4 cm range of the data collection), lambda the margin:
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import threading
@@ -443,9 +444,11 @@ class ControlLoop:
             return result
         finally:
             try:
-                held = lock.acquire(timeout=1.0)  # a Ctrl-C inside `acquire` may have left it taken: no hang
+                # The optimiser holds the lock for microseconds; if it cannot be had within a second, a Ctrl-C
+                # inside `acquire` left it taken by this process (seen: both waiting on it). Freed either way.
+                lock.acquire(timeout=1.0)
                 shared.words[_STOP] = 1.0  # one aligned word: the optimiser reads it whole either way
-                if held:
+                with contextlib.suppress(ValueError):
                     lock.release()
                 if proc.pid is not None:  # started
                     proc.join(timeout=10)
