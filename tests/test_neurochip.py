@@ -125,8 +125,13 @@ def _reference_run(weights, threshold, leak, floor, n_axons, q, ticks):
     return counts, events, trace, axon_spikes
 
 
+@pytest.mark.parametrize("kernel", ["float32", "int32"])
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_random_networks_match_a_plain_reference_of_eq_4_1(seed):
+def test_random_networks_match_a_plain_reference_of_eq_4_1(seed, kernel, monkeypatch):
+    from dlrobo_neurochip import emulator
+
+    if kernel == "int32":  # the path of networks whose potentials can leave float32's exact integers
+        monkeypatch.setattr(emulator, "EXACT_FLOAT32", 0)
     # axons with no, one (the branch-free path, several sharing a target) and several targets, excitatory
     # and inhibitory; excitatory and inhibitory recurrence
     rng = np.random.default_rng(seed)
@@ -143,7 +148,10 @@ def test_random_networks_match_a_plain_reference_of_eq_4_1(seed):
     floor = np.where(rng.random(n) < 0.5, 0, -50)
     rates = rng.random(n_axons)
     network = SpikingNetwork(n_axons, threshold, leak, sp.csc_matrix(weights), floor=floor)
-    run = run_network(network, rates, ticks, record=np.arange(n), spec=ChipSpec(cardinality=n + n_axons))
+    spec = ChipSpec(cardinality=n + n_axons)
+    chosen = emulator._exact_type(network, spec.reach(network), np.zeros(n, np.int64), floor.astype(np.int64), ticks)
+    assert chosen.__name__ == kernel
+    run = run_network(network, rates, ticks, record=np.arange(n), spec=spec)
     q = rates_to_phase_steps(rates).tolist()
     counts, events, trace, axon_spikes = _reference_run(weights.tolist(), threshold.tolist(), leak.tolist(),
                                                         floor.tolist(), n_axons, q, ticks)  # fmt: skip

@@ -11,9 +11,12 @@ rate q / Q spikes exactly q times in every Q ticks, evenly spread. Spike deliver
 (only the fan-out of the axons and neurons that spiked is touched). Axons with one target (a feature
 axon of one psi unit) are kept apart, ordered by their target, with their phase, step, target and weight
 side by side, and add `weight * spike` without a branch; integer sums do not depend on the order, so
-this changes no potential. The neuron update is a branch-free serial pass over 32-bit state, followed by
-a pass that lists the neurons that fired (a parallel loop was no faster on 2 cores: the per-tick thread
-hand-off costs what it saves).
+this changes no potential. Inputs are added to the potentials themselves, so the neuron update (leak,
+threshold, reset or floor, as a product rather than a select, which vectorises) reads and writes one
+32-bit word per neuron; the chip check bounds a potential plus one tick's input within 32 bits. The
+neurons that fired are listed eight flags at a time (a quiet word costs one test), and spike counts
+are kept from that list. A parallel loop was slower on 2 cores: the per-tick thread hand-off costs more
+than it saves.
 
 Energy model: every spike (neuron or input axon) costs `pj_per_spike` (45 pJ on the cited chip).
 """
@@ -43,6 +46,11 @@ class ChipSpec:
     pj_per_spike: float = 45.0
     tick_s: float = 1e-3
 
+    def reach(self, net: SpikingNetwork) -> int:
+        """The largest input one tick can bring a neuron (its fan-in times the largest weight magnitude)."""
+        fan_in = int(np.bincount(net.weights.indices).max()) if net.weights.nnz else 0
+        return fan_in * max(abs(self.weight_min), abs(self.weight_max))
+
     def check(self, net: SpikingNetwork) -> None:
         """Refuse a network that breaks the chip's limits, saying which limit and where."""
         if net.n_neurons > self.max_neurons:
@@ -54,12 +62,11 @@ class ChipSpec:
                 f"synaptic weights span [{w.min()}, {w.max()}]; the chip allows [{self.weight_min}, {self.weight_max}]"
             )
         fan_in = np.bincount(weights.indices, minlength=net.n_neurons) if w.size else np.zeros(1, np.int64)
-        reach = int(fan_in.max()) * max(abs(self.weight_min), abs(self.weight_max))
-        if reach >= 1 << 31:
+        if self.reach(net) + _span(net) >= 1 << 31:
             worst = int(np.argmax(fan_in))
             raise BadInputError(
                 f"neuron {worst} has {int(fan_in[worst])} synapses: one tick's input could overflow the chip's "
-                "32-bit accumulator"
+                "32-bit potential"
             )
         distinct = net.distinct_weights_per_neuron()
         if distinct.size and distinct.max() > self.cardinality:
@@ -71,27 +78,76 @@ class ChipSpec:
 
 
 @numba.njit(cache=True)
-def _deliver(acc, ptr, idx, w, source):
+def _deliver(z, ptr, idx, w, source):
     for k in range(ptr[source], ptr[source + 1]):
-        acc[idx[k]] += w[k]
+        z[idx[k]] += w[k]
     return ptr[source + 1] - ptr[source]
 
 
 @numba.njit(cache=True)
-def _run(ticks, count_from, z, thr, leak, floor, ptr, idx, w, resolution, rec, pot_trace, spk_trace, one, other):
+def _update(z, thr, leak, floor, spiked, unit):
+    """Leak, threshold, reset or floor, branch-free (a product, not a select): it vectorises. `unit` is 1
+    in the potentials' type (float32 keeps the lanes 32 bits wide)."""
+    for i in range(z.shape[0]):
+        v = z[i] - leak[i]
+        fire = v >= thr[i]
+        z[i] = max(v, floor[i]) * (unit - fire)
+        spiked[i] = fire
+
+
+@numba.njit(cache=True)
+def _how_many(spiked):
+    """The number of set flags: eight at a time, as 64-bit words added bytewise (at most 255 words before
+    the bytes are folded, so no byte carries), which vectorises."""
+    n = spiked.shape[0]
+    words = spiked[: n - n % 8].view(np.uint64)
+    total = 0
+    for start in range(0, words.shape[0], 255):
+        acc = np.uint64(0)
+        for b in range(start, min(start + 255, words.shape[0])):
+            acc += words[b]
+        for _ in range(8):
+            total += int(acc & np.uint64(0xFF))
+            acc >>= np.uint64(8)
+    for i in range(n - n % 8, n):
+        total += spiked[i]
+    return total
+
+
+@numba.njit(cache=True)
+def _list_fired(spiked, fired):
+    """Write the indices of the neurons that fired into `fired`, return how many: eight flags at a time
+    (as one 64-bit word), so that the quiet ones cost one test; within a word, branch-free."""
+    n = spiked.shape[0]
+    words = spiked[: n - n % 8].view(np.uint64)
+    n_fired = 0
+    for b in range(words.shape[0]):
+        if words[b] != 0:
+            for i in range(8 * b, 8 * b + 8):
+                fired[n_fired] = i
+                n_fired += spiked[i]
+    for i in range(n - n % 8, n):
+        fired[n_fired] = i
+        n_fired += spiked[i]
+    return n_fired
+
+
+@numba.njit(cache=True)
+def _run(ticks, count_from, z, thr, leak, floor, ptr, idx, w, resolution, rec, pot_trace, spk_trace, one, other, unit):
     """`one`: (step, target, weight) of the one-target axons, ordered by target; `other`: (axon, step) of
-    the rest (no target or several). Phases start at zero."""
+    the rest (no target or several). Phases start at zero. Inputs are added to the potentials themselves
+    (Z + sum w Y, then the leak): the chip check keeps that sum within 32 bits."""
     one_q, one_target, one_w = one
     other_axon, other_q = other
     n_axons = ptr.shape[0] - 1 - z.shape[0]
     n = z.shape[0]
-    acc = np.zeros(n, np.int32)
-    spiked = np.zeros(n, np.bool_)  # S_t, kept for the recorded neurons' traces
-    fired = np.empty(n, np.int64)  # the neurons of S_t, so that delivery touches only those
+    recurrent = ptr[n_axons + n] > ptr[n_axons]  # any synapse from a neuron: only then list who fired
+    spiked = np.zeros(n, np.uint8)  # S_t, as flags
+    fired = np.empty(n, np.int32)  # the neurons of S_t, so that delivery and counting touch only those
     n_fired = 0
     counts = np.zeros(n, np.int32)
     one_phase = np.zeros(one_q.shape[0], np.int32)
-    one_in = np.zeros(one_q.shape[0], np.int32)
+    one_in = np.zeros_like(one_w)
     other_phase = np.zeros(other_q.shape[0], np.int32)
     axon_spikes = 0
     neuron_spikes = 0
@@ -105,7 +161,7 @@ def _run(ticks, count_from, z, thr, leak, floor, ptr, idx, w, resolution, rec, p
             one_spikes += spike
             one_in[j] = one_w[j] * spike
         for j in range(one_q.shape[0]):  # ... and their inputs, added in the order of their targets
-            acc[one_target[j]] += one_in[j]
+            z[one_target[j]] += one_in[j]
         axon_spikes += one_spikes
         events += one_spikes
         for j in range(other_q.shape[0]):  # Y_t of the other axons
@@ -114,26 +170,49 @@ def _run(ticks, count_from, z, thr, leak, floor, ptr, idx, w, resolution, rec, p
             other_phase[j] = p - resolution * spike
             if spike:
                 axon_spikes += 1
-                events += _deliver(acc, ptr, idx, w, other_axon[j])
+                events += _deliver(z, ptr, idx, w, other_axon[j])
         for f in range(n_fired):  # Y_t of the neurons (S_t, fired last tick)
-            events += _deliver(acc, ptr, idx, w, n_axons + fired[f])
-        count = t >= count_from
-        for i in range(n):  # integrate, leak, threshold, reset or floor: branch-free, so it vectorises
-            v = np.int64(z[i]) + acc[i] - leak[i]  # 64-bit sum; what is stored lies in [floor, threshold)
-            acc[i] = 0
-            fire = v >= thr[i]
-            z[i] = 0 if fire else max(v, floor[i])
-            spiked[i] = fire
-            counts[i] += fire and count
-        n_fired = 0
-        for i in range(n):  # list S_{t+1} without a branch: write always, advance on a spike
-            fired[n_fired] = i
-            n_fired += spiked[i]
-        neuron_spikes += n_fired
+            events += _deliver(z, ptr, idx, w, n_axons + fired[f])
+        _update(z, thr, leak, floor, spiked, unit)
+        now = _how_many(spiked)
+        neuron_spikes += now
+        n_fired = _list_fired(spiked, fired) if recurrent and now else 0  # the sources of the next tick
+        if t >= count_from and now:
+            if n_fired and n_fired * 16 < n:  # few: count them one by one
+                for f in range(n_fired):
+                    counts[fired[f]] += 1
+            else:  # many: one pass over the flags
+                for i in range(n):
+                    counts[i] += spiked[i]
         for r in range(rec.shape[0]):
             pot_trace[t, r] = z[rec[r]]
             spk_trace[t, r] = spiked[rec[r]]
     return counts, neuron_spikes, axon_spikes, events
+
+
+def _span(net: SpikingNetwork) -> int:
+    """The largest magnitude a stored potential takes (it lies in [min(floor, 0), max(threshold, floor)])."""
+    floor = np.full(1, NO_FLOOR) if net.floor is None else net.floor
+    lo = min(int(floor.min(initial=0)), 0)
+    hi = max(int(net.threshold.max(initial=0)), int(floor.max(initial=0)))
+    return max(-lo, hi)
+
+
+EXACT_FLOAT32 = 1 << 24  # float32 holds every integer of at most this magnitude
+
+
+def _exact_type(net: SpikingNetwork, reach: int, z0: np.ndarray, floor: np.ndarray, ticks: int) -> type:
+    """float32 where no potential of this run can leave +-2^24 (so float32 arithmetic is the integer
+    arithmetic, in SIMD lanes as wide as int32's without widening), else int32. A potential lies in
+    [lowest, highest] (a floor below what `ticks` of inputs and leak can reach does not count), and the
+    input and leak of one tick are added to it before the threshold."""
+    if net.n_neurons == 0:
+        return np.float32
+    leak = net.leak.astype(np.int64)
+    lowest = np.maximum(floor, np.minimum(z0, 0) - ticks * (reach + np.maximum(leak, 0)))
+    highest = np.maximum(np.maximum(net.threshold.astype(np.int64), floor), z0)
+    bound = max(-int(lowest.min()), int(highest.max())) + reach + int(np.abs(leak).max())
+    return np.float32 if bound <= EXACT_FLOAT32 else np.int32
 
 
 def rates_to_phase_steps(rates: np.ndarray, resolution: int = RATE_RESOLUTION) -> np.ndarray:
@@ -166,18 +245,20 @@ def run_network(
     if ticks < 0:
         raise BadInputError("ticks must be >= 0")
     n = net.n_neurons
-    z = np.zeros(n, np.int32)
+    z0 = np.zeros(n, np.int64)
     if initial_potential is not None:
         start = np.asarray(initial_potential)
-        if start.shape != (n,) or not np.all(np.abs(start) < 1 << 31):
+        size = np.abs(np.asarray(start, float))
+        if start.shape != (n,) or not np.all(np.isfinite(size) & (size + spec.reach(net) < 1 << 31)):
             raise BadInputError(f"initial potentials must be {n} values within the chip's 32-bit range")
-        z[:] = start
-    floor = np.full(n, NO_FLOOR, np.int32) if net.floor is None else net.floor.astype(np.int32)
+        z0[:] = start
+    floor = np.full(n, NO_FLOOR, np.int64) if net.floor is None else net.floor.astype(np.int64)
+    dtype = _exact_type(net, spec.reach(net), z0, floor, ticks)
     rec = np.zeros(0, np.int64) if record is None else np.asarray(record, np.int64)
     pot = np.zeros((ticks, rec.size), np.int64)
     spk = np.zeros((ticks, rec.size), np.bool_)
     w = net.weights
-    ptr, idx, data = w.indptr.astype(np.int64), w.indices.astype(np.int64), w.data.astype(np.int32)
+    ptr, idx, data = w.indptr.astype(np.int64), w.indices.astype(np.int64), w.data.astype(dtype)
     q = rates_to_phase_steps(axon_rates).astype(np.int32)
     fan_out = np.diff(ptr[: net.n_axons + 1])
     single = np.flatnonzero(fan_out == 1)
@@ -186,10 +267,10 @@ def run_network(
     counts, neuron_spikes, axon_spikes, events = _run(
         ticks,
         count_from,
-        z,
-        net.threshold.astype(np.int32),
-        net.leak.astype(np.int32),
-        floor,
+        z0.astype(dtype),
+        net.threshold.astype(dtype),
+        net.leak.astype(dtype),
+        floor.astype(dtype),
         ptr,
         idx,
         data,
@@ -199,6 +280,7 @@ def run_network(
         spk,
         (q[single], idx[ptr[single]], data[ptr[single]]),
         (rest, q[rest]),
+        dtype(1),
     )
     energy = (neuron_spikes + axon_spikes) * spec.pj_per_spike * 1e-12
     return SpikingRun(
