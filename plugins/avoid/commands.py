@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import platform
-import statistics
 import time
 from collections.abc import Callable
 from dataclasses import asdict
@@ -18,10 +17,11 @@ from dlrobo.cli import command_line
 from dlrobo.errors import BadInputError
 from dlrobo.files import atomic_write_bytes, atomic_write_json
 from dlrobo.frames import encode_png, read_colour
+from dlrobo.measure import median_seconds, peak_rss_mib
 from dlrobo.progress import progress
 from dlrobo.workers import Pool
 from dlrobo_avoid import dataset as ds
-from dlrobo_avoid.bp import float_bp, local_labels, psi_rates_ramp, spiking_bp
+from dlrobo_avoid.bp import build_bp_network, float_bp, local_labels, psi_rates_ramp, spiking_bp
 from dlrobo_avoid.experiment import CARDINALITIES, Bundle, Frames, evaluate, load_frames, train_bundle
 from dlrobo_avoid.features import RegionGrid, region_features
 
@@ -220,12 +220,7 @@ BENCH_FRAME = Path(__file__).resolve().parent / "models" / "sample_frame.png"
 
 
 def _median_time(fn, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
+    return median_seconds(fn, repeats)[0]
 
 
 def _numpy_lif_baseline(n: int, ticks: int) -> float:
@@ -273,7 +268,15 @@ def benchmark(chip_for: ChipFor, models: Path, json_out: Path | None) -> dict:
     pipe_chip = chip_for(default_k)
     t_cold_frame = _median_time(lambda: obstacle_maps(rgb, bundle, default_k, pipe_chip), 1)  # the warm-up
     t_pipe = _median_time(lambda: obstacle_maps(rgb, bundle, default_k, pipe_chip), 15)
-    t_features = _median_time(lambda: region_features(rgb), 15)
+    t_features = _median_time(lambda: region_features(rgb), 15)  # where a frame's time goes
+    scaled = bundle.scaler(region_features(rgb))
+    models = [bundle.models[(c, 3, default_k)] for c in ds.CLASSES]
+    settings = bundle.tuned
+    t_build, bp = median_seconds(lambda: build_bp_network(models, scaled, settings), 15)
+    readout = int(settings.ticks * settings.readout_from)
+    t_chip = _median_time(
+        lambda: pipe_chip.run_spiking(bp.network, bp.axon_rates, settings.ticks, count_from=readout), 15
+    )
     _, tuned_run = obstacle_maps(rgb, bundle, default_k, pipe_chip)
     untuned_bundle = Bundle(bundle.scaler, bundle.models, bundle.untuned, bundle.untuned)
     _, untuned_run = obstacle_maps(rgb, untuned_bundle, default_k, pipe_chip)
@@ -290,6 +293,8 @@ def benchmark(chip_for: ChipFor, models: Path, json_out: Path | None) -> dict:
             "cardinality": default_k,
             "ticks": bundle.tuned.ticks,
             "features_ms": t_features * 1000,
+            "network_ms": t_build * 1000,  # the four class models wired as one spiking network
+            "chip_ms": t_chip * 1000,  # its run on the chip (checks, the ticks, the read-out)
             "total_ms": t_pipe * 1000,
         },
         "spikes_per_frame": tuned_run.neuron_spikes + tuned_run.axon_spikes,
@@ -299,6 +304,7 @@ def benchmark(chip_for: ChipFor, models: Path, json_out: Path | None) -> dict:
         "power_mw_at_30fps": tuned_run.power_w(30.0) * 1e3,
         "cold_first_run_s": t_cold_chip,
         "cold_first_frame_s": t_cold_frame,
+        "peak_rss_mib": peak_rss_mib(),
     }
     table = Table(title="dlrobo avoid bench")
     table.add_column("figure")
@@ -315,8 +321,11 @@ def benchmark(chip_for: ChipFor, models: Path, json_out: Path | None) -> dict:
         "power_mw_at_30fps",
         "cold_first_run_s",
         "cold_first_frame_s",
+        "peak_rss_mib",
     ):
         table.add_row(key, f"{result[key]:.4g}")
+    for key in ("features_ms", "network_ms", "chip_ms", "total_ms"):
+        table.add_row(f"frame: {key}", f"{result['pipeline'][key]:.4g}")
     Console().print(table)
     if json_out:
         atomic_write_json(json_out, result)

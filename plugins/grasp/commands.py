@@ -14,9 +14,10 @@ from dlrobo.cli import command_line
 from dlrobo.errors import BadInputError
 from dlrobo.files import atomic_write_bytes, atomic_write_json
 from dlrobo.frames import encode_png, read_colour
+from dlrobo.measure import median_seconds, peak_rss_mib
 from dlrobo.workers import Pool
 from dlrobo_grasp import cornell
-from dlrobo_grasp.detector import detect_two_stage, plate_score_maps
+from dlrobo_grasp.detector import TOP_CANDIDATES, detect_two_stage, plate_score_maps
 from dlrobo_grasp.rectangles import GraspRectangle
 from dlrobo_grasp.search import candidates, object_mask
 from dlrobo_grasp.training import (
@@ -221,6 +222,29 @@ def detect(
 SAMPLE = Path(__file__).resolve().parent / "models"
 
 
+def _two_stage_split(pair, rgb, depth, rows, repeats: int) -> dict[str, float]:
+    """Median seconds of each step of the two-stage detection on a frame whose candidates are `rows`."""
+    import torch  # noqa: PLC0415
+
+    from dlrobo_grasp import fast  # noqa: PLC0415
+    from dlrobo_grasp.features import prepare_frame  # noqa: PLC0415
+
+    split = {}
+    split["prepare_frame"], frame = median_seconds(lambda: prepare_frame(rgb, depth, FOCAL_PX), repeats)
+    split["lattice_sampling"], win = median_seconds(lambda: fast.windows(frame, rows), repeats)
+    with torch.no_grad():
+        split["first_pass"], first = median_seconds(
+            lambda: fast._head(pair.small, fast.first_layer(pair.small, pair.scaler, frame, rows, cached=win)), repeats
+        )
+        keep = np.argsort(-first, kind="stable")[:TOP_CANDIDATES]
+        sub = win.subset(keep)
+        split["second_pass"], _ = median_seconds(
+            lambda: fast._head(pair.large, fast.first_layer(pair.large, pair.scaler, frame, rows[keep], cached=sub)),
+            repeats,
+        )
+    return split
+
+
 def bench(model: Path, json_out: Path | None, repeats: int, reference_repeats: int) -> dict:
     """Median times on the shipped 640x480 sample frame with the full search space, in one run, after a
     warm-up: the first, cold call of each fast path (numba compiles its kernels then) is reported apart."""
@@ -253,13 +277,7 @@ def bench(model: Path, json_out: Path | None, repeats: int, reference_repeats: i
         keep = np.argsort(-first, kind="stable")[:100]
         return first, keep, score_reference(pair.large, pair.scaler, frame, rows[keep])
 
-    def timed(fn, n):
-        times, result = [], None
-        for _ in range(n):
-            start = time.perf_counter()
-            result = fn()
-            times.append(time.perf_counter() - start)
-        return float(np.median(times)), result
+    timed = median_seconds
 
     cold_two_s, _ = timed(two_stage, 1)  # the warm-up: compiles and caches the kernels
     cold_exhaustive_s, _ = timed(exhaustive, 1)
@@ -269,6 +287,7 @@ def bench(model: Path, json_out: Path | None, repeats: int, reference_repeats: i
     reference_s, (ref_first, ref_keep, ref_second) = timed(reference, reference_repeats)
     frame = prepare_frame(rgb, depth, FOCAL_PX)
     fast_second = score_fast(pair.large, pair.scaler, frame, rows[ref_keep])
+    split = _two_stage_split(pair, rgb, depth, rows, repeats)
     diff = max(float(np.abs(detection.first_pass - ref_first).max()), float(np.abs(fast_second - ref_second).max()))
     result = {
         "two_stage_s": two_s,
@@ -279,9 +298,11 @@ def bench(model: Path, json_out: Path | None, repeats: int, reference_repeats: i
         "search_s": search_s,
         "speedup_vs_exhaustive": exhaustive_s / two_s,
         "speedup_vs_reference": reference_s / two_s,
+        "two_stage_split_s": split,
         "two_stage_cold_s": cold_two_s,
         "exhaustive_large_cold_s": cold_exhaustive_s,
         "threads": torch.get_num_threads(),
+        "peak_rss_mib": peak_rss_mib(),
         "frame": "plugins/grasp/models/sample_rgb.png (640x480)",
         "command": command_line(),
     }
@@ -291,7 +312,10 @@ def bench(model: Path, json_out: Path | None, repeats: int, reference_repeats: i
         f"{result['rectangles']} rectangles: two-stage {two_s:.3f} s (search {search_s:.3f} s), exhaustive large "
         f"{exhaustive_s:.3f} s ({result['speedup_vs_exhaustive']:.1f}x), per-rectangle reference {reference_s:.1f} s "
         f"({result['speedup_vs_reference']:.0f}x); largest score difference {diff:.2e}; warm medians after a "
-        f"cold first call of {cold_two_s:.3f} s (two-stage) and {cold_exhaustive_s:.3f} s (exhaustive)"
+        f"cold first call of {cold_two_s:.3f} s (two-stage) and {cold_exhaustive_s:.3f} s (exhaustive); two-stage "
+        "time: "
+        + ", ".join(f"{k} {v * 1000:.1f} ms" for k, v in split.items())
+        + f"; peak memory {result['peak_rss_mib']:.0f} MiB"
     )
     return result
 
