@@ -121,16 +121,26 @@ def filter_responses(rgb: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
     return grey, responses
 
 
+@lru_cache(maxsize=1)
+def _hue_tables() -> tuple[np.ndarray, np.ndarray]:
+    """cos and sin of the 256 hue codes of OpenCV's full-range HSV, as float32 (a table, not per pixel)."""
+    hue = np.arange(256, dtype=np.float32) * (2 * np.pi / 256.0)
+    return np.cos(hue), np.sin(hue)
+
+
 def colour_statistics(rgb: np.ndarray, grid: RegionGrid) -> list[np.ndarray]:
     """The first 10 colour features per cell: mean and deviation of R, G, B, hue (cos, sin), S, V."""
     colour = rgb.astype(np.float32) / 255.0
     mean_rgb = _cells(colour, grid)
     std_rgb = np.sqrt(np.maximum(_cells(colour * colour, grid) - mean_rgb**2, 0.0))
-    hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV_FULL).astype(np.float32)
-    hue = hsv[..., 0] * (2 * np.pi / 256.0)
+    hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV_FULL)
+    cos_hue, sin_hue = _hue_tables()
     out = [mean_rgb[..., i] for i in range(3)] + [std_rgb[..., i] for i in range(3)]
-    out += [_cells(np.cos(hue), grid), _cells(np.sin(hue), grid)]
-    return out + [_cells(hsv[..., 1] / 255.0, grid), _cells(hsv[..., 2] / 255.0, grid)]
+    out += [_cells(cos_hue[hsv[..., 0]], grid), _cells(sin_hue[hsv[..., 0]], grid)]
+    return out + [
+        _cells(hsv[..., 1].astype(np.float32) / 255.0, grid),
+        _cells(hsv[..., 2].astype(np.float32) / 255.0, grid),
+    ]
 
 
 def region_labels(obstacle: np.ndarray, min_fraction: float = 0.5) -> np.ndarray:

@@ -51,6 +51,16 @@ class ChipSpec:
         fan_in = int(np.bincount(net.weights.indices).max()) if net.weights.nnz else 0
         return fan_in * max(abs(self.weight_min), abs(self.weight_max))
 
+    def distinct_weights(self, net: SpikingNetwork) -> np.ndarray:
+        """SpikingNetwork.distinct_weights_per_neuron, in one pass over the synapses when the chip's weight
+        range is narrow enough for a bit set per neuron (the weights must already lie in that range)."""
+        span = self.weight_max - self.weight_min + 1
+        if span > 4096 or not net.weights.nnz:
+            return net.distinct_weights_per_neuron()
+        w = net.weights
+        offset = w.data.astype(np.int64) - self.weight_min
+        return _distinct(w.indices, offset, -self.weight_min, net.n_neurons, (span + 63) // 64)
+
     def check(self, net: SpikingNetwork) -> None:
         """Refuse a network that breaks the chip's limits, saying which limit and where."""
         if net.n_neurons > self.max_neurons:
@@ -68,13 +78,31 @@ class ChipSpec:
                 f"neuron {worst} has {int(fan_in[worst])} synapses: one tick's input could overflow the chip's "
                 "32-bit potential"
             )
-        distinct = net.distinct_weights_per_neuron()
+        distinct = self.distinct_weights(net)
         if distinct.size and distinct.max() > self.cardinality:
             worst = int(np.argmax(distinct))
             raise BadInputError(
                 f"neuron {worst} receives {int(distinct[worst])} distinct non-zero weights; the chip allows "
                 f"{self.cardinality} per neuron (raise --cardinality or retrain with fewer weights)"
             )
+
+
+@numba.njit(cache=True)
+def _distinct(target, offset, zero, n, words):
+    """Distinct non-zero weights per target neuron, from each synapse's target and weight - weight_min
+    (`zero`: that of a zero weight), with one bit per possible weight and neuron."""
+    seen = np.zeros((n, words), np.uint64)
+    count = np.zeros(n, np.int64)
+    for k in range(target.shape[0]):
+        b = offset[k]
+        if b == zero:
+            continue
+        t = target[k]
+        bit = np.uint64(1) << np.uint64(b & 63)
+        if (seen[t, b >> 6] & bit) == 0:
+            seen[t, b >> 6] |= bit
+            count[t] += 1
+    return count
 
 
 @numba.njit(cache=True)
@@ -215,6 +243,35 @@ def _exact_type(net: SpikingNetwork, reach: int, z0: np.ndarray, floor: np.ndarr
     return np.float32 if bound <= EXACT_FLOAT32 else np.int32
 
 
+@numba.njit(cache=True)
+def _interleaved(targets, n_targets):
+    """An order of the one-target axons in rounds, each round in target order with at most one axon per
+    target: one target's adds then never follow each other (a chain of dependent adds is what a sorted
+    order costs) and each round walks the potentials in order. Two counting sorts (by target, then by
+    rank within the target), both stable."""
+    n = targets.shape[0]
+    start = np.zeros(n_targets + 1, np.int64)
+    for j in range(n):
+        start[targets[j] + 1] += 1
+    most = start.max() if n else 0
+    start = np.cumsum(start)
+    by_target = np.empty(n, np.int64)
+    fill = start.copy()
+    for j in range(n):
+        by_target[fill[targets[j]]] = j
+        fill[targets[j]] += 1
+    per_rank = np.zeros(most + 1, np.int64)
+    for k in range(n):
+        per_rank[k - start[targets[by_target[k]]] + 1] += 1
+    slot = np.cumsum(per_rank)
+    out = np.empty(n, np.int64)
+    for k in range(n):
+        rank = k - start[targets[by_target[k]]]
+        out[slot[rank]] = by_target[k]
+        slot[rank] += 1
+    return out
+
+
 def rates_to_phase_steps(rates: np.ndarray, resolution: int = RATE_RESOLUTION) -> np.ndarray:
     """Axon rates in [0, 1] (eq. 4.2's spike probability per tick) to integer phase steps q."""
     rates = np.asarray(rates, dtype=float)
@@ -262,7 +319,7 @@ def run_network(
     q = rates_to_phase_steps(axon_rates).astype(np.int32)
     fan_out = np.diff(ptr[: net.n_axons + 1])
     single = np.flatnonzero(fan_out == 1)
-    single = single[np.argsort(idx[ptr[single]], kind="stable")]  # by target: the adds walk acc in order
+    single = single[_interleaved(idx[ptr[single]], n)]
     rest = np.flatnonzero(fan_out != 1)
     counts, neuron_spikes, axon_spikes, events = _run(
         ticks,
