@@ -31,6 +31,8 @@ class SpikingNetwork:
             raise BadInputError(f"weights must be (N, A+N) = ({n}, {self.n_axons + n}), got {w.shape}")
         for name, values in (("threshold", self.threshold), ("leak", self.leak), ("weights", w.data)):
             values = np.asarray(values)
+            if values.dtype.kind in "iub":  # integers already
+                continue
             if values.size and not np.all(np.isfinite(values)):
                 raise BadInputError(f"spiking network {name} must be finite")
             if values.size and not np.allclose(values, np.round(values)):

@@ -199,24 +199,29 @@ def build_bp_network(models: list[ObstacleModel], scaled: np.ndarray, settings: 
             vals.append(np.tile(q_weights[b, feats], regs.size))
             rates.append(flat[np.ix_(regs, feats)].ravel())
             n_axons += axon_ids.size
+    # columns in order, built as CSC directly (each axon has its one psi unit; each psi unit feeds its mu
+    # unit; each mu unit its grid neighbours, in row order): no COO sort per frame
     alpha = settings.alpha
     src, dst = _neighbour_pairs(grid)
+    order = np.lexsort((dst, src))
+    src, dst = src[order], dst[order]
+    fan_out = np.bincount(src, minlength=n_reg)
+    n_psi = n_models * n_reg
+    psi_rows = (n_models + np.arange(n_models)[:, None]) * n_reg + np.arange(n_reg)  # psi i -> its mu
+    mu_rows = (n_models + np.arange(n_models)[:, None]) * n_reg + dst  # mu's neighbours, per model
+    indices = np.concatenate([*rows, psi_rows.ravel(), mu_rows.ravel()]) if rows else np.zeros(0, np.int64)
+    data = np.concatenate([
+        *vals,
+        np.full(n_psi, round(settings.self_weight * alpha)),
+        np.full(n_models * src.size, round(settings.neighbour_weight * alpha)),
+    ])  # fmt: skip
+    counts = np.concatenate([np.ones(n_axons + n_psi, np.int64), np.tile(fan_out, n_models)])
+    indptr = np.concatenate([[0], np.cumsum(counts)])
     for m in range(n_models):
-        mu0, psi0 = (n_models + m) * n_reg, m * n_reg
-        mu = mu0 + np.arange(n_reg)
+        mu = (n_models + m) * n_reg + np.arange(n_reg)
         threshold[mu] = alpha
         leak[mu] = round(settings.decay * alpha / settings.rate_scale)
-        rows += [mu, mu0 + dst]
-        cols += [("neuron", psi0 + np.arange(n_reg)), ("neuron", mu0 + src)]
-        vals += [
-            np.full(n_reg, round(settings.self_weight * alpha)),
-            np.full(src.size, round(settings.neighbour_weight * alpha)),
-        ]
-    cols = [c if not isinstance(c, tuple) else n_axons + c[1] for c in cols]
-    weights = sp.csc_matrix(
-        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-        shape=(n_neurons, n_axons + n_neurons),
-    )
+    weights = sp.csc_matrix((data, indices, indptr), shape=(n_neurons, n_axons + n_neurons))
     # psi units integrate signed synaptic input exactly (eq. 4.1 has no floor: a floor would rectify every
     # negative weight's spike and bias the rate upwards); mu units, whose inputs are non-negative, floor at 0
     floor = np.where(np.arange(n_neurons) < n_models * n_reg, PSI_FLOOR, 0)
