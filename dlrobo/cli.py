@@ -23,7 +23,7 @@ from typer.core import TyperGroup
 
 from dlrobo import __version__
 from dlrobo.errors import DlroboError, PluginError
-from dlrobo.plugins import Registry, discover, strict_plugins
+from dlrobo.plugins import Registry, discover, extension_points, strict_plugins
 
 stderr = Console(stderr=True, highlight=False, soft_wrap=True)
 
@@ -84,12 +84,16 @@ def _plugins_table(registry: Registry) -> Table:
             info.obj.kind,
             ", ".join(sorted(info.obj.capabilities)),
         )
+    for task in registry.tasks.values():
+        for key, group in task.obj.extensions.items():
+            for i in extension_points(group).values():
+                table.add_row(key.rstrip("s"), i.name, i.version, i.distribution, f"{task.name} plug-in", "")
     return table
 
 
 def plugins_document(registry: Registry) -> dict[str, list[dict[str, Any]]]:
-    """The `dlrobo plugins --json` object."""
-    return {
+    """The `dlrobo plugins --json` object: tasks, backends, and each task's plug-in points by their key."""
+    doc: dict[str, list[dict[str, Any]]] = {
         "tasks": [
             {"name": i.name, "version": i.version, "distribution": i.distribution, "needs": i.obj.all_needs()}
             for i in registry.tasks.values()
@@ -105,6 +109,13 @@ def plugins_document(registry: Registry) -> dict[str, list[dict[str, Any]]]:
             for i in registry.backends.values()
         ],
     }
+    for task in registry.tasks.values():
+        for key, group in task.obj.extensions.items():
+            doc.setdefault(key, []).extend(
+                {"name": i.name, "version": i.version, "distribution": i.distribution, "task": task.name}
+                for i in extension_points(group).values()
+            )
+    return doc
 
 
 def _mount_tasks(app: typer.Typer, registry: Registry) -> None:

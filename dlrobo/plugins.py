@@ -1,4 +1,5 @@
-"""Plugin discovery through the entry-point groups `dlrobo.tasks` and `dlrobo.backends`.
+"""Plugin discovery through the entry-point groups `dlrobo.tasks` and `dlrobo.backends`, and the tasks' own
+plug-in points (`Task.extensions`, e.g. grasp detectors), which load one at a time when a command names one.
 
 The core names no plugin: first-party plugins are found exactly as third-party ones are. Each entry
 point loads in its own try, so one broken plugin costs one warning on stderr and nothing else.
@@ -129,3 +130,36 @@ def discover(
     registry.tasks = dict(sorted(registry.tasks.items()))
     registry.backends = dict(sorted(registry.backends.items()))
     return registry
+
+
+def extension_points(group: str, entry_points: Iterable[Any] | None = None) -> dict[str, PluginInfo]:
+    """The entry points of a task's plug-in group, by name, not loaded (`obj` is the entry point itself)."""
+    eps = metadata.entry_points(group=group) if entry_points is None else [e for e in entry_points if e.group == group]
+    found: dict[str, PluginInfo] = {}
+    for ep in eps:
+        dist_name, version = _distribution(ep)
+        if ep.name in found and found[ep.name].distribution != dist_name:
+            raise PluginError(
+                f"two plugins are named {ep.name!r} in {group}: one from distribution "
+                f"{found[ep.name].distribution!r}, one from {dist_name!r}. Uninstall one of them."
+            )
+        found[ep.name] = PluginInfo(ep.name, group, ep, dist_name, version)
+    return dict(sorted(found.items()))
+
+
+def load_extension(group: str, name: str, what: str = "plugin", entry_points: Iterable[Any] | None = None) -> Any:
+    """The object entry point `name` of `group` names; an unknown name or one that fails to load is a
+    one-line error naming the installed ones."""
+    from dlrobo.errors import BadInputError  # noqa: PLC0415
+
+    found = extension_points(group, entry_points)
+    if name not in found:
+        known = ", ".join(found) or "none"
+        raise BadInputError(f"no {what} named {name!r} is installed (entry-point group {group}; installed: {known})")
+    info = found[name]
+    try:
+        return info.obj.load()
+    except Exception as exc:
+        raise PluginError(
+            f"{what} {name!r} from distribution {info.distribution!r} failed to load: {type(exc).__name__}: {exc}"
+        ) from exc

@@ -32,6 +32,9 @@ class Task:
     summary: ClassVar[str] = ""
     #: Capabilities needed per role, e.g. {"robot": ("mavlink_vehicle",), "compute": ("spiking_compute",)}.
     needs: ClassVar[Mapping[str, tuple[str, ...]]] = MappingProxyType({})
+    #: The task's own plug-in points, listed by `dlrobo plugins` under each key: key -> entry-point group,
+    #: e.g. {"detectors": "dlrobo.grasp_detectors"}. The task loads them (`dlrobo.plugins.load_extension`).
+    extensions: ClassVar[Mapping[str, str]] = MappingProxyType({})
 
     def cli(self) -> typer.Typer | Callable[..., Any]:
         raise NotImplementedError(f"task {self.name or type(self).__name__} must return its commands from cli()")

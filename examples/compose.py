@@ -6,8 +6,8 @@
 import argparse
 
 from dlrobo.compose import open_backend
-from dlrobo_grasp.commands import DetectorPair
-from dlrobo_grasp.plugin import SHIPPED_DETECTOR, GraspTask
+from dlrobo_grasp.detectors import load_detector
+from dlrobo_grasp.plugin import GraspTask
 from dlrobo_grasp.robot import run_trials, summary
 
 parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -15,7 +15,7 @@ parser.add_argument("--robot", default="pr2")
 parser.add_argument("--trials", type=int, default=3)
 args = parser.parse_args()
 
-detector = DetectorPair.load(SHIPPED_DETECTOR)  # the two-stage detector shipped in the repository
+detector = load_detector("lenz2016")  # the two-stage detector shipped in the repository (or "grconvnet")
 # checks that the robot offers what the task needs (a camera and a gripper) before anything starts
 with open_backend(args.robot, GraspTask.needs["robot"], command="examples/compose.py") as robot:
     trials, _ = run_trials(robot, detector, args.robot, args.trials, args.trials, seed=0)

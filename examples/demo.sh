@@ -16,6 +16,11 @@ echo "== grasp: two-stage deep detection on a shipped Kinect-like frame of a hel
 $DLROBO grasp detect --rgb plugins/grasp/models/sample_rgb.png --depth plugins/grasp/models/sample_depth.png \
   --background plugins/grasp/models/sample_background.png --png "$OUT/grasp_detect.png" --json "$OUT/grasp_detect.json"
 
+echo "== grasp: the same frame through a modern generative grasp network (GR-ConvNet kind), a detector plug-in"
+$DLROBO grasp detect --rgb plugins/grasp/models/sample_rgb.png --depth plugins/grasp/models/sample_depth.png \
+  --background plugins/grasp/models/sample_background.png --detector grconvnet \
+  --png "$OUT/grasp_detect_grconvnet.png" --json "$OUT/grasp_detect_grconvnet.json"
+
 echo "== grasp: score maps of Baxter's two gripper settings (Fig. 2.10): the detector constrained to each"
 for setting in wide thin; do
   $DLROBO grasp detect --rgb plugins/grasp/models/sample_rgb.png --depth plugins/grasp/models/sample_depth.png \

@@ -18,8 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from dlrobo.plugins import discover
-from dlrobo_grasp.commands import DetectorPair
-from dlrobo_grasp.plugin import SHIPPED_DETECTOR
+from dlrobo_grasp.detectors import load_detector
 from dlrobo_grasp.robot import run_trials
 from dlrobo_sapien.grasping import Placement
 
@@ -45,7 +44,7 @@ def main() -> None:
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
     registry = discover(env={})
-    pair = DetectorPair.load(SHIPPED_DETECTOR)
+    pair = load_detector("lenz2016")
     report = {}
     for name in args.robots:
         with registry.create(registry.backends[name]) as robot:

@@ -12,8 +12,7 @@ import json
 from pathlib import Path
 
 from dlrobo.plugins import discover
-from dlrobo_grasp.commands import DetectorPair
-from dlrobo_grasp.plugin import SHIPPED_DETECTOR
+from dlrobo_grasp.detectors import load_detector
 from dlrobo_grasp.robot import run_trials, summary
 
 
@@ -25,7 +24,7 @@ def main() -> None:
     args = parser.parse_args()
     registry = discover(env={})
     with registry.create(registry.backends["baxter"], joint_friction=args.friction) as robot:
-        done, _ = run_trials(robot, DetectorPair.load(SHIPPED_DETECTOR), "baxter", args.trials, 30, 0, log=print)
+        done, _ = run_trials(robot, load_detector("lenz2016"), "baxter", args.trials, 30, 0, log=print)
     result = summary(done, "baxter", f"articulated, joint friction {args.friction}")
     print(f"joint friction {args.friction}: {sum(t.held for t in done)} of {result['trials']} held "
           f"({result['success']:.2f}); causes {result['causes']}")  # fmt: skip

@@ -30,7 +30,7 @@ def test_plugins_json_is_exactly_one_object_listing_the_first_party_plugins(real
     result = runner.invoke(real_app, ["plugins", "--json"])
     assert result.exit_code == 0
     doc = json.loads(result.stdout)
-    assert set(doc) == {"tasks", "backends"}
+    assert set(doc) == {"tasks", "backends", "detectors"}  # detectors: the grasp task's plug-in point
     tasks = {t["name"]: t for t in doc["tasks"]}
     backends = {b["name"]: b for b in doc["backends"]}
     assert {"grasp", "cut", "avoid"} <= set(tasks) and {"pr2", "baxter", "airrobot", "neurochip"} <= set(backends)

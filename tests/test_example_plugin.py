@@ -18,6 +18,7 @@ PACKAGES = {
     "snapshot": ROOT / "examples" / "dlrobo-plugin-snapshot",
     "fake": ROOT / "tests" / "fixtures" / "dlrobo-fake-backend",
     "broken": ROOT / "tests" / "fixtures" / "dlrobo-broken-plugin",
+    "centre": ROOT / "tests" / "fixtures" / "dlrobo-centre-detector",
 }
 
 pytestmark = pytest.mark.slow
@@ -74,6 +75,23 @@ def test_installed_example_plugin_is_listed(installed):
     assert tasks["snapshot"]["needs"] == ["rgbd_camera"]
     assert {"grasp", "cut", "avoid"} <= set(tasks)
     assert "fake" in {b["name"] for b in doc["backends"]}
+
+
+def test_an_installed_third_party_grasp_detector_is_listed_and_detects(installed, tmp_path):
+    doc = json.loads(dlrobo(installed, "plugins", "--json").stdout)
+    detectors = {d["name"]: d for d in doc["detectors"]}
+    assert detectors["centre"]["distribution"] == "dlrobo-centre-detector" and detectors["centre"]["version"] == "0.0.2"
+    assert {"lenz2016", "grconvnet"} <= set(detectors) and detectors["lenz2016"]["task"] == "grasp"
+    sample = ROOT / "plugins" / "grasp" / "models"
+    out = tmp_path / "grasp.json"
+    frame = ["--rgb", str(sample / "sample_rgb.png"), "--depth", str(sample / "sample_depth.png"),
+             "--background", str(sample / "sample_background.png"), "--json", str(out)]  # fmt: skip
+    result = dlrobo(installed, "grasp", "detect", *frame, "--detector", "centre")
+    assert result.returncode == 0, result.stderr
+    centre = json.loads(out.read_text())
+    assert centre["detector"] == "centre" and centre["probability"] == 0.5
+    unknown = dlrobo(installed, "grasp", "detect", *frame, "--detector", "nope")
+    assert unknown.returncode == 2 and "centre" in unknown.stderr and "Traceback" not in unknown.stderr
 
 
 def test_installed_example_plugin_saves_a_frame_from_the_fake_backend(installed, tmp_path):

@@ -237,7 +237,8 @@ def test_eval_writes_tables_2_1_to_2_3_with_the_thesis_beside(tiny, tmp_path):
     app = make_app(discover(env={}))
     results = tmp_path / "results"
     args = ["grasp", "eval", "--data", str(tiny), "--results", str(results), "--folds", "2", "--iterations", "2",
-            "--max-images", "1", "--json", str(tmp_path / "all.json"), "--work", str(tmp_path / "work")]  # fmt: skip
+            "--max-images", "1", "--json", str(tmp_path / "all.json"), "--work", str(tmp_path / "work"),
+            "--network-iterations", "2"]  # fmt: skip
     result = CliRunner().invoke(app, args)
     assert result.exit_code == 0, result.output
     first = (results / "grasp-detection.json").read_text()
@@ -246,10 +247,12 @@ def test_eval_writes_tables_2_1_to_2_3_with_the_thesis_beside(tiny, tmp_path):
     assert json.loads((results / "grasp-detection.json").read_text())["rows"] == json.loads(first)["rows"]
     detection = json.loads((results / "grasp-detection.json").read_text())["rows"]
     names = [r["name"] for r in detection]
-    assert names[0] == "Chance" and "SAE, struct. reg. two-stage" in names and len(names) == 8
+    assert names[0] == "Chance" and "SAE, struct. reg. two-stage" in names and names[-1] == "GR-ConvNet"
+    assert len(names) == 9
     for row in detection:
         for key in ("image_point", "image_rect", "object_point", "object_rect"):
-            assert 0.0 <= row[key] <= 1.0 and 0.0 <= row["thesis"][key] <= 1.0
+            assert 0.0 <= row[key] <= 1.0 and (row["thesis"] is None or 0.0 <= row["thesis"][key] <= 1.0)
+    assert detection[-1]["thesis"] is None and detection[-1]["reported"]["image_rect"] == 0.977
     recognition = json.loads((results / "grasp-recognition.json").read_text())["rows"]
     assert {r["name"] for r in recognition} >= {"Chance", "Sparse AE, group reg.", "Sparse AE, L1 reg."}
     assert all(0.0 <= r["accuracy"] <= 1.0 for r in recognition)
@@ -263,7 +266,8 @@ def test_eval_writes_tables_2_1_to_2_3_with_the_thesis_beside(tiny, tmp_path):
     assert "executed in simulation" in (results / "grasp-detection.md").read_text()
     comparisons = json.loads((results / "grasp-detection.json").read_text())["comparisons"]
     images = {r["name"]: r["images"]["image_rect"] for r in detection}
-    assert len(comparisons) == 6 and all(c["image_rect"]["images"] == images[c["better"]] for c in comparisons)
+    assert comparisons[-1]["better"] == "GR-ConvNet" and comparisons[-1]["worse"] == "SAE, struct. reg. two-stage"
+    assert len(comparisons) == 7 and all(c["image_rect"]["images"] == images[c["better"]] for c in comparisons)
     assert "paired bootstrap" in (results / "grasp-detection.md").read_text()
 
 
@@ -273,7 +277,8 @@ def test_eval_with_folds_side_by_side_gives_the_serial_tables(tiny, tmp_path):
     threads = torch.get_num_threads()
     for name, extra in (("serial", []), ("parallel", ["--workers", "2"])):
         args = ["grasp", "eval", "--data", str(tiny), "--results", str(tmp_path / name), "--folds", "2",
-                "--iterations", "2", "--max-images", "1", "--work", str(tmp_path / f"work-{name}"), *extra]  # fmt: skip
+                "--iterations", "2", "--max-images", "1", "--work", str(tmp_path / f"work-{name}"), *extra,
+                "--network-iterations", "2"]  # fmt: skip
         # one thread, as each of the two workers gets on two cores: other thread counts sum floats in
         # another order, which can flip a borderline rectangle of this tiny set
         torch.set_num_threads(1 if name == "serial" else 2)

@@ -195,7 +195,6 @@ def test_a_frame_of_another_width_is_searched_at_640_px_and_answered_in_its_own_
     import cv2
 
     from dlrobo_grasp.commands import SAMPLE, detect
-    from dlrobo_grasp.plugin import SHIPPED_DETECTOR
 
     rgb, depth = SAMPLE / "sample_rgb.png", SAMPLE / "sample_depth.png"
     big_rgb, big_depth = tmp_path / "rgb.png", tmp_path / "depth.png"
@@ -205,8 +204,8 @@ def test_a_frame_of_another_width_is_searched_at_640_px_and_answered_in_its_own_
         )
     shown = tmp_path / "grasp.png"
     pr2 = ("pr2 standard", (0.0, 0.08))
-    native = detect(rgb, depth, None, pr2, SHIPPED_DETECTOR, None, None)
-    doubled = detect(big_rgb, big_depth, None, pr2, SHIPPED_DETECTOR, None, shown)
+    native = detect(rgb, depth, None, pr2, ("lenz2016", None), None, None)
+    doubled = detect(big_rgb, big_depth, None, pr2, ("lenz2016", None), None, shown)
     # area averaging and nearest-neighbour sampling undo the enlargement exactly: the same search, twice the pixels
     assert doubled["searched_size"] == [640, 480] and doubled["focal_px"] == 2 * native["focal_px"] == 1160.0
     assert doubled["candidates"] == native["candidates"]

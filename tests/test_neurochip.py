@@ -218,7 +218,7 @@ def test_corrupt_nir_file_is_a_clear_error(tmp_path):
 
 def test_the_chip_counts_distinct_weights_as_the_network_does():
     rng = np.random.default_rng(5)
-    for trial in range(10):
+    for _trial in range(10):
         n, n_axons = 40, 30
         dense = np.where(rng.random((n, n_axons + n)) < 0.2, rng.integers(-256, 256, (n, n_axons + n)), 0)
         network = SpikingNetwork(n_axons, np.full(n, 10), np.zeros(n), sp.csc_matrix(dense))

@@ -73,8 +73,7 @@ class RealBoxBot(BoxBot):
 
 
 def test_a_real_robot_asks_the_person_at_the_keyboard():
-    from dlrobo_grasp.commands import DetectorPair
-    from dlrobo_grasp.plugin import SHIPPED_DETECTOR
+    from dlrobo_grasp.detectors import load_detector
     from dlrobo_grasp.robot import run_trials
 
     robot = RealBoxBot()
@@ -101,7 +100,7 @@ def test_a_real_robot_asks_the_person_at_the_keyboard():
     with robot:
         lab = experimenter_for(robot, TabletopExperimenter, ask=person)
         assert isinstance(lab, KeyboardTabletop)
-        done, _ = run_trials(robot, DetectorPair.load(SHIPPED_DETECTOR), "real-boxbot", 3, 2, 0, log=lambda s: None,
+        done, _ = run_trials(robot, load_detector("lenz2016"), "real-boxbot", 3, 2, 0, log=lambda s: None,
                              experimenter=lab)  # fmt: skip
     assert prompts[0].startswith("Name the objects") and any(p.startswith("Clear the table") for p in prompts)
     assert sum(p.startswith("Place the") for p in prompts) >= 3

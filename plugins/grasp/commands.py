@@ -81,6 +81,55 @@ def train(data: Path, out: Path, regulariser: str, iterations: int, also: list[P
     return path
 
 
+def train_grconvnet(data: Path, out: Path, iterations: int, also: list[Path] | None = None, seed: int = 0) -> Path:
+    """Train the grasp network on `data` (and `also`); the checkpoints in OUT.partial/ make a rerun of the
+    same command resume where a kill stopped it."""
+    from dlrobo_grasp.grconvnet import GRConfig, labelled_frames  # noqa: PLC0415
+    from dlrobo_grasp.grconvnet import train as fit  # noqa: PLC0415
+
+    frames, skipped, sources = [], 0, [data, *(also or [])]
+    for source in sources:
+        more, missed = labelled_frames(cornell.scan(source))
+        frames += more
+        skipped += missed
+    console.print(f"{len(frames)} labelled frames from {len(sources)} dataset(s), {skipped} skipped "
+                  "(unreadable or without a positive rectangle)")  # fmt: skip
+    work = Path(out).with_suffix(".partial")
+    model = fit(frames, GRConfig(seed=seed), iterations, work=work, log=console.print)
+    card = {"command": command_line(), "data": [str(d) for d in sources], "detector": "grconvnet"}
+    path = model.save(out, card)
+    shutil.rmtree(work, ignore_errors=True)
+    console.print(f"wrote {path} (+ .json card)")
+    return path
+
+
+def convert_to_jacquard(source: Path, out: Path) -> int:
+    """Each image of a Cornell-format set as a Jacquard scene "<number>_<object>" in the object's folder; the
+    mask is the object the search finds (against the image's background where it has one)."""
+    from dlrobo_grasp import jacquard  # noqa: PLC0415
+    from dlrobo_grasp.evaluate import object_of  # noqa: PLC0415
+    from dlrobo_grasp.training import read_image  # noqa: PLC0415
+
+    index = cornell.scan(source)
+    written = skipped = 0
+    for image in index.images:
+        try:
+            read = read_image(image)
+            positives = cornell.read_rectangles(image.cpos).rectangles
+        except BadInputError:
+            read, positives = None, []
+        if read is None or not positives:
+            skipped += 1
+            continue
+        rgb, depth = read
+        mask = object_of(image, rgb, depth)
+        name = f"{image.object_id if image.object_id is not None else image.number}"
+        jacquard.write_scene(Path(out) / name, f"{image.number}_{name}", rgb, depth, mask, positives)
+        written += 1
+    console.print(f"wrote {written} Jacquard scenes to {out} ({skipped} images skipped: unreadable or no positive)")
+    return written
+
+
 DEPTH_RANGE_M = (0.05, 20.0)  # a plausible median depth of an RGB-D frame (a Kinect sees 0.5-4.5 m)
 
 
@@ -141,7 +190,7 @@ def detect(
     depth_path: Path,
     background: Path | None,
     gripper: tuple[str, tuple[float, float]],
-    model: Path,
+    detector: tuple[str, Path | None],
     json_out: Path | None,
     png: Path | None,
     score_map: Path | None = None,
@@ -152,10 +201,14 @@ def detect(
     neighbour, so missing returns stay missing) and the rectangle is given in the frame's own pixels. The
     focal length (of the frame as given) converts the gripper's opening in metres to pixels and scales the
     normals; without one, a Kinect's field of view (FOCAL_PX at 640 px) is assumed. `gripper`: (its name, the
-    (smallest, largest) opening in metres its setting spans)."""
+    (smallest, largest) opening in metres its setting spans); `detector`: (its name, its model or None)."""
     import cv2  # noqa: PLC0415
 
-    pair = DetectorPair.load(model)
+    from dlrobo_grasp.detectors import GraspQuery, load_detector  # noqa: PLC0415
+
+    found = load_detector(*detector)
+    if score_map and found.name != "lenz2016":
+        raise BadInputError("--score-map draws the cascade's first-pass scores: it needs --detector lenz2016")
     depth = _read_depth(depth_path)
     rgb = read_colour(rgb_path, "colour image")
     if rgb.shape[:2] != depth.shape:
@@ -178,8 +231,11 @@ def detect(
         work_rgb = cv2.resize(rgb, size, interpolation=colour)
         work_depth = cv2.resize(depth, size, interpolation=cv2.INTER_NEAREST)
         work_bg = None if bg is None else cv2.resize(bg, size, interpolation=colour)
-    rows = candidates(object_mask(work_rgb, work_bg, work_depth), work_depth, focal_px * scale, gripper[1])
-    det = detect_two_stage(pair.small, pair.large, pair.scaler, work_rgb, work_depth, rows, focal_px * scale)
+    mask = object_mask(work_rgb, work_bg, work_depth)
+    rows = candidates(mask, work_depth, focal_px * scale, gripper[1])
+    if len(rows) == 0:
+        raise BadInputError("no candidate rectangle fits the gripper on the object found in this frame")
+    det = found.detect(GraspQuery(work_rgb, work_depth, focal_px * scale, rows, mask.mask))
     seconds = time.perf_counter() - start
     r = GraspRectangle(det.rectangle.corners / scale)
     result = {
@@ -192,6 +248,7 @@ def detect(
         "candidates": int(len(rows)),
         "seconds": seconds,
         "gripper": gripper[0],
+        "detector": found.name,
         "focal_px": focal_px,
         "searched_size": [work_rgb.shape[1], work_rgb.shape[0]],
     }
@@ -200,7 +257,7 @@ def detect(
     if png:
         atomic_write_bytes(png, encode_png(_draw_grasp(rgb[..., ::-1].copy(), r, (0, 0, 255))))
     if score_map:
-        left, right = plate_score_maps(rows, det.first_pass, work_depth.shape)
+        left, right = plate_score_maps(rows, det.detail.first_pass, work_depth.shape)
         if scale != 1.0:
             left, right = (cv2.resize(m, depth.shape[::-1], interpolation=cv2.INTER_NEAREST) for m in (left, right))
         grey = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY).astype(np.float32) * 0.5
@@ -214,7 +271,7 @@ def detect(
         atomic_write_bytes(score_map, encode_png(img))
     print(
         f"best grasp at ({r.center[0]:.0f}, {r.center[1]:.0f}) px, {result['angle_deg']:.0f} deg, opening "
-        f"{r.opening:.0f} px, p = {det.probability:.2f}; {len(rows)} candidates in {seconds:.1f} s"
+        f"{r.opening:.0f} px, p = {det.probability:.2f} ({found.name}); {len(rows)} candidates in {seconds:.2f} s"
     )
     return result
 
@@ -245,17 +302,18 @@ def _two_stage_split(pair, rgb, depth, rows, repeats: int) -> dict[str, float]:
     return split
 
 
-def bench(model: Path, json_out: Path | None, repeats: int, reference_repeats: int) -> dict:
+def bench(model: Path | None, json_out: Path | None, repeats: int, reference_repeats: int) -> dict:
     """Median times on the shipped 640x480 sample frame with the full search space, in one run, after a
     warm-up: the first, cold call of each fast path (numba compiles its kernels then) is reported apart."""
     import torch  # noqa: PLC0415
 
+    from dlrobo_grasp.detectors import MODELS  # noqa: PLC0415
     from dlrobo_grasp.fast import score_fast, score_reference  # noqa: PLC0415
     from dlrobo_grasp.features import prepare_frame  # noqa: PLC0415
 
     if repeats < 1 or reference_repeats < 1:
         raise BadInputError("--repeats and --reference-repeats must be at least 1")
-    pair = DetectorPair.load(model)
+    pair = DetectorPair.load(model or MODELS / "detector.safetensors")
     rgb = read_colour(SAMPLE / "sample_rgb.png", "colour image")
     depth = _read_depth(SAMPLE / "sample_depth.png")
     background = read_colour(SAMPLE / "sample_background.png", "background image")
@@ -320,15 +378,73 @@ def bench(model: Path, json_out: Path | None, repeats: int, reference_repeats: i
     return result
 
 
+def bench_detector(name: str, model: Path | None, cascade_model: Path | None, json_out: Path | None,
+                   repeats: int) -> dict:  # fmt: skip
+    """Seconds per frame of detector `name` on the shipped 640x480 frame (the object search, the candidates
+    and the detection: what `grasp run` does per frame), and of the cascade measured the same way in the
+    same run; medians after a warm-up of each."""
+    import torch  # noqa: PLC0415
+
+    from dlrobo_grasp.detectors import GraspQuery, load_detector  # noqa: PLC0415
+
+    if repeats < 1:
+        raise BadInputError("--repeats must be at least 1")
+    detector, cascade = load_detector(name, model), load_detector("lenz2016", cascade_model)
+    rgb = read_colour(SAMPLE / "sample_rgb.png", "colour image")
+    depth = _read_depth(SAMPLE / "sample_depth.png")
+    background = read_colour(SAMPLE / "sample_background.png", "background image")
+
+    def per_frame(found):
+        def run():
+            mask = object_mask(rgb, background, depth)
+            return found.detect(GraspQuery(rgb, depth, FOCAL_PX, candidates(mask, depth, FOCAL_PX), mask.mask))
+
+        return run
+
+    result: dict = {"detector": detector.name}
+    for key, found in (("", detector), ("cascade_", cascade)):
+        result[f"{key}cold_seconds_per_frame"], _ = median_seconds(per_frame(found), 1)
+        result[f"{key}seconds_per_frame"], ranked = median_seconds(per_frame(found), repeats)
+        result[f"{key}best"] = {"rectangle": ranked.rectangle.corners.round(2).tolist(), "score": ranked.probability}
+    search_s, _ = median_seconds(lambda: candidates(object_mask(rgb, background, depth), depth, FOCAL_PX), repeats)
+    result.update({
+        "search_seconds": search_s,
+        "speedup_vs_cascade": result["cascade_seconds_per_frame"] / result["seconds_per_frame"],
+        "threads": torch.get_num_threads(),
+        "peak_rss_mib": peak_rss_mib(),
+        "frame": "plugins/grasp/models/sample_rgb.png (640x480)",
+        "command": command_line(),
+    })  # fmt: skip
+    if json_out:
+        atomic_write_json(json_out, result)
+    print(
+        f"{detector.name}: {result['seconds_per_frame'] * 1000:.1f} ms a frame, cascade "
+        f"{result['cascade_seconds_per_frame'] * 1000:.1f} ms in the same run ({result['speedup_vs_cascade']:.1f}x; "
+        f"the object search and candidates {search_s * 1000:.1f} ms of each); peak memory "
+        f"{result['peak_rss_mib']:.0f} MiB"
+    )
+    return result
+
+
 def evaluate(data: Path, results: Path, json_out: Path | None, iterations: int, folds: int,
-             max_images: int | None, work: Path | None = None, workers: int | Pool = 1) -> dict:  # fmt: skip
+             max_images: int | None, work: Path | None = None, workers: int | Pool = 1,
+             network_iterations: int = 0) -> dict:  # fmt: skip
     from dlrobo_grasp.evaluate import run  # noqa: PLC0415
     from dlrobo_grasp.report import tables, write  # noqa: PLC0415
 
     if folds < 2:
         raise BadInputError("--folds must be at least 2")
     start = time.perf_counter()
-    result = run(data, iterations, folds, log=console.print, max_images=max_images, work=work, workers=workers)
+    result = run(
+        data,
+        iterations,
+        folds,
+        log=console.print,
+        max_images=max_images,
+        work=work,
+        workers=workers,
+        network_iterations=network_iterations,
+    )
     meta = {
         "command": command_line(),
         "data": str(data),
@@ -364,16 +480,19 @@ def _floating_figures(path: Path) -> dict | None:
     return None
 
 
-def run_robot(robot, robot_name: str, model: Path, trials: int, objects: int, seed: int, json_out: Path | None,
+def run_robot(robot, robot_name: str, detector: tuple[str, Path | None], trials: int, objects: int, seed: int,
+              json_out: Path | None,
               results: Path | None, approach: str = "top-down", film: Path | None = None) -> dict:  # fmt: skip
     """Sec. 2.8 on a connected simulated robot: grasp trials with the detector, a summary and its files;
     with `film`, the first trial that got to the close as a picture strip and an MP4 in that directory."""
+    from dlrobo_grasp.detectors import load_detector  # noqa: PLC0415
     from dlrobo_grasp.robot import run_trials, summary  # noqa: PLC0415
 
-    pair = DetectorPair.load(model)
+    found = load_detector(*detector)
+    model = found.model_path
     start = time.perf_counter()
     filmed: dict | None = {} if film is not None else None
-    done, frames = run_trials(robot, pair, robot_name, trials, objects, seed, log=console.print, keep_frames=6,
+    done, frames = run_trials(robot, found, robot_name, trials, objects, seed, log=console.print, keep_frames=6,
                               approach=approach, film=filmed)  # fmt: skip
     if film is not None:
         from dlrobo_grasp.report import trial_strip_png, write_mp4  # noqa: PLC0415
@@ -387,7 +506,7 @@ def run_robot(robot, robot_name: str, model: Path, trials: int, objects: int, se
             console.print(f"wrote {strip} and {movie} ({len(filmed['film'])} frames)")
     shown = model.resolve().relative_to(Path.cwd()) if model.resolve().is_relative_to(Path.cwd()) else model
     result = {**summary(done, robot_name, robot.model or "unspecified"), "seed": seed, "objects": objects,
-              "model": str(shown), "approach": approach, "seconds": time.perf_counter() - start,
+              "model": str(shown), "detector": found.name, "approach": approach, "seconds": time.perf_counter() - start,
               "command": command_line()}  # fmt: skip
     if json_out:
         atomic_write_json(json_out, result)

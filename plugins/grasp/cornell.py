@@ -41,8 +41,12 @@ class Rectangles:
 
 
 def read_rectangles(path: str | Path) -> Rectangles:
-    """Rectangles of a cpos/cneg file; NaN corners skip their rectangle (counted)."""
+    """Rectangles of a cpos/cneg file (or of a Jacquard grasps file); NaN corners skip their rectangle (counted)."""
     path = Path(path)
+    if path.name.endswith("_grasps.txt"):
+        from dlrobo_grasp import jacquard  # noqa: PLC0415
+
+        return Rectangles(*jacquard.read_grasps(path))
     if not path.is_file():
         raise BadInputError(f"rectangle file not found: {path}")
     rows = []
@@ -163,7 +167,8 @@ NUMBER = re.compile(r"pcd(\d{4})r\.png$")
 
 
 def scan(root: str | Path) -> CornellIndex:
-    """Every complete image of a Cornell-format directory tree, with object ids and backgrounds."""
+    """Every complete image of a Cornell-format directory tree, with object ids and backgrounds (a tree of
+    Jacquard scenes instead: `dlrobo_grasp.jacquard.scan`)."""
     root = Path(root)
     if not root.is_dir():
         raise BadInputError(f"not a directory: {root}")
@@ -204,7 +209,13 @@ def scan(root: str | Path) -> CornellIndex:
             if n in found and parts[1] in backgrounds:
                 found[n].background = backgrounds[parts[1]]
     if not found:
-        raise BadInputError(f"no Cornell images (pcdNNNNr.png with pcdNNNN.txt and pcdNNNNcpos.txt) under {root}")
+        from dlrobo_grasp import jacquard  # noqa: PLC0415
+
+        if jacquard.looks_like(root):
+            return jacquard.scan(root)
+        raise BadInputError(
+            f"no Cornell images (pcdNNNNr.png with pcdNNNN.txt and pcdNNNNcpos.txt) nor Jacquard scenes under {root}"
+        )
     return CornellIndex([found[n] for n in sorted(found)], skipped, missing)
 
 

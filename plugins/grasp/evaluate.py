@@ -39,6 +39,7 @@ from dlrobo.workers import Pool, map_jobs
 from dlrobo_grasp import cornell
 from dlrobo_grasp.dataset import TrialJudge
 from dlrobo_grasp.detector import UNIT_MODALITY, InputScaler
+from dlrobo_grasp.detectors import GraspQuery
 from dlrobo_grasp.fast import patches, score_fast, windows
 from dlrobo_grasp.features import MODALITY_OF_CHANNEL, PATCH, RectangleFeatures, prepare_frame
 from dlrobo_grasp.network import GraspNetwork, NetworkConfig, finetune, pretrain
@@ -293,11 +294,14 @@ def _splits(index, folds: int, seed: int) -> dict[str, list[int]]:
 
 
 def run(data: Path, iterations: int = 100, folds: int = 5, seed: int = 0, log: Callable[[str], None] = print,
-        max_images: int | None = None, work: Path | None = None, workers: int | Pool = 1) -> dict:  # fmt: skip
+        max_images: int | None = None, work: Path | None = None, workers: int | Pool = 1,
+        network_iterations: int = 0) -> dict:  # fmt: skip
     """Both cross-validations; with `work`, each finished fold is kept there and a rerun with the same data
     and settings reads it back instead of recomputing it (a killed evaluation resumes). With several
     `workers` (or a Ray cluster) the folds left to do run side by side, each in its own process, and the
-    tables are assembled in fold order as in a serial run."""
+    tables are assembled in fold order as in a serial run. With `network_iterations`, each fold also trains
+    the grasp network (`dlrobo_grasp.grconvnet`) on its training images for that many steps and detects
+    with it on the same test images: the GR_ROW row."""
     index = cornell.scan(data)
     cases = load_cases(index)
     judge = TrialJudge.for_data(data)
@@ -311,6 +315,8 @@ def run(data: Path, iterations: int = 100, folds: int = 5, seed: int = 0, log: C
     features = None
     key = {"data": fingerprint(index), "iterations": iterations, "folds": folds, "seed": seed, "max_images": max_images,
            "finetune_decays": list(FINETUNE_DECAYS)}  # fmt: skip
+    if network_iterations:
+        key["network_iterations"] = network_iterations
     by_number = {image.number: image for image in index.images}
     pool = workers if isinstance(workers, Pool) else Pool(workers)
     done = {(split, fold): _load_fold(work, split, fold, key) for split in splits for fold in range(folds)}
@@ -320,7 +326,7 @@ def run(data: Path, iterations: int = 100, folds: int = 5, seed: int = 0, log: C
         _return_freed_memory()
         threads = 1 if pool.ray else max(1, torch.get_num_threads() // pool.processes)
         jobs = [(str(data), split, fold, folds, iterations, seed, max_images, threads,
-                 None if work is None else _store(work, split, fold, key))
+                 None if work is None else _store(work, split, fold, key), network_iterations)
                 for (split, fold), record in done.items() if record is None]  # fmt: skip
         start = time.monotonic()
         for split, fold, record, lines in map_jobs(_fold_job, jobs, pool):
@@ -341,7 +347,7 @@ def run(data: Path, iterations: int = 100, folds: int = 5, seed: int = 0, log: C
             else:
                 store = None if work is None else _store(work, split, fold, key)
                 record = _fold(index, cases, split, fold_of, fold, folds, iterations, seed, max_images, judge, log,
-                               store)  # fmt: skip
+                               store, network_iterations)  # fmt: skip
                 if record is not None and work is not None:
                     _save_fold(work, split, fold, key, record)
             if record is None:
@@ -368,6 +374,30 @@ def run(data: Path, iterations: int = 100, folds: int = 5, seed: int = 0, log: C
             "rectangles": rectangles, "features": features}  # fmt: skip
 
 
+GR_ROW = "GR-ConvNet"
+
+
+def fit_grconvnet(index, train_images: list[int], iterations: int, seed: int, store: NetworkStore | None,
+                  log: Callable[[str], None]):  # fmt: skip
+    """The grasp network trained on a fold's training images (kept in the fold's store: a rerun reads it
+    back, a killed one resumes from its checkpoint), as a detector."""
+    from dlrobo_grasp.detectors import GRConvNetDetector  # noqa: PLC0415
+    from dlrobo_grasp.grconvnet import GRConfig, GRModel, labelled_frames, train  # noqa: PLC0415
+
+    key = {**(store.key if store is not None else {}), "network_iterations": iterations, "images": train_images}
+    name = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
+    path = None if store is None else Path(store.directory) / f"grconvnet-{name}.safetensors"
+    if path is not None and path.is_file():
+        with contextlib.suppress(BadInputError):
+            return GRConvNetDetector(GRModel.load(path), path)
+    frames, _ = labelled_frames(index, train_images)
+    work = None if path is None else path.with_suffix(".partial")
+    model = train(frames, GRConfig(seed=seed), iterations, work=work, log=lambda line: log("  " + line))
+    if path is not None:
+        model.save(path, {"key": key})
+    return GRConvNetDetector(model, path or Path("."))
+
+
 def _return_freed_memory() -> None:
     """glibc keeps the freed heap of many small arrays (the features of every rectangle: GBs) for reuse;
     hand it back to the system instead (without glibc this does nothing)."""
@@ -377,20 +407,20 @@ def _return_freed_memory() -> None:
 
 def _fold_job(job: tuple) -> tuple[str, int, dict | None, list[str]]:
     """One fold in a worker process: (split, fold, its record, its log lines)."""
-    data, split, fold, folds, iterations, seed, max_images, threads, store = job
+    data, split, fold, folds, iterations, seed, max_images, threads, store, network_iterations = job
     torch.set_num_threads(threads)
     numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
     index = cornell.scan(Path(data))
     lines: list[str] = []
     record = _fold(index, load_cases(index), split, _splits(index, folds, seed)[split], fold, folds, iterations, seed,
-                   max_images, TrialJudge.for_data(Path(data)), lines.append, store)  # fmt: skip
+                   max_images, TrialJudge.for_data(Path(data)), lines.append, store, network_iterations)  # fmt: skip
     return split, fold, record, lines
 
 
 def _store(work: Path, split: str, fold: int, key: dict) -> NetworkStore:
     """The fold's networks do not depend on how many test images it detects on: a rerun with another
     --max-images reuses them."""
-    trained_by = {k: v for k, v in key.items() if k != "max_images"}
+    trained_by = {k: v for k, v in key.items() if k not in ("max_images", "network_iterations")}
     return NetworkStore(Path(work) / "networks" / f"{split}-{fold}", {**trained_by, "split": split, "fold": fold})
 
 
@@ -423,7 +453,7 @@ def _save_fold(work: Path, split: str, fold: int, key: dict, record: dict) -> No
 
 
 def _fold(index, cases, split, fold_of, fold, folds, iterations, seed, max_images, judge, log,
-          store: NetworkStore | None = None) -> dict | None:  # fmt: skip
+          store: NetworkStore | None = None, network_iterations: int = 0) -> dict | None:  # fmt: skip
     """One fold's recognition accuracies, detection outcomes, example detections and learned features."""
     test_images = [i for i, f in enumerate(fold_of) if f == fold]
     train_images = [i for i, f in enumerate(fold_of) if f != fold]
@@ -450,6 +480,9 @@ def _fold(index, cases, split, fold_of, fold, folds, iterations, seed, max_image
     }
     large = {n: fit_network(train, val, LARGE, v, iterations, seed, store) for n, v in variants.items()}
     small = fit_network(train, val, SMALL, Variant(), iterations, seed, store)
+    network = None
+    if network_iterations:
+        network = fit_grconvnet(index, sorted(set(train_images) - val_images), network_iterations, seed, store, log)
     recognition: dict[str, float] = {}
     if split == "image":
         recognition = _recognition(train, val, test, svm, large, iterations, seed, store)
@@ -465,6 +498,15 @@ def _fold(index, cases, split, fold_of, fold, folds, iterations, seed, max_image
         rgb, depth = read
         rows = search_image(image, rgb, depth)
         hits, rects = _score_image(rows, rgb, depth, truths, svm, large, small, rng)
+        if network is not None:  # with the same object and search space: no candidate is a miss for it too
+            found = (
+                None
+                if rows is None
+                else network.detect(GraspQuery(rgb, depth, FOCAL_PX, rows, object_of(image, rgb, depth)))
+            )
+            hits[GR_ROW] = (False, False) if found is None else _detect_metrics(found.rectangle, truths)
+            if found is not None:
+                rects[GR_ROW] = [found.rectangle]
         trials = _execute(judge, image.number, hits, rects) if judge else {}
         for name, (p, r) in hits.items():
             metrics = detection.setdefault(name, {})
@@ -520,9 +562,8 @@ def _execute(judge: TrialJudge, number: int, hits: dict, rects: dict) -> dict[st
     return {name: float(np.mean([judge.executes(number, r) for r in found])) for name, found in rects.items()}
 
 
-def search_image(image: cornell.CornellImage, rgb: np.ndarray, depth: np.ndarray) -> np.ndarray | None:
-    """The PR2 search space's candidates on the object the image shows (its background, where it has one,
-    helps find it); None where no object or no fitting candidate is found, which the eval counts as a miss."""
+def _object(image: cornell.CornellImage, rgb: np.ndarray, depth: np.ndarray):
+    """The object the image shows (its background, where it has one, helps find it), or None."""
     import cv2  # noqa: PLC0415
 
     bg = None
@@ -530,7 +571,25 @@ def search_image(image: cornell.CornellImage, rgb: np.ndarray, depth: np.ndarray
         bgr = cv2.imread(str(image.background), cv2.IMREAD_COLOR)
         bg = None if bgr is None else np.ascontiguousarray(bgr[..., ::-1])
     try:
-        return candidates(object_mask(rgb, bg, depth), depth, FOCAL_PX)
+        return object_mask(rgb, bg, depth)
+    except Exception:  # any failure to find it is a miss, as the search's own
+        return None
+
+
+def object_of(image: cornell.CornellImage, rgb: np.ndarray, depth: np.ndarray) -> np.ndarray | None:
+    """(H, W) bool mask of the object the image shows, or None where none is found."""
+    found = _object(image, rgb, depth)
+    return None if found is None else found.mask
+
+
+def search_image(image: cornell.CornellImage, rgb: np.ndarray, depth: np.ndarray) -> np.ndarray | None:
+    """The PR2 search space's candidates on the object the image shows; None where no object or no fitting
+    candidate is found, which the eval counts as a miss."""
+    found = _object(image, rgb, depth)
+    if found is None:
+        return None
+    try:
+        return candidates(found, depth, FOCAL_PX)
     except Exception:
         return None
 

@@ -20,7 +20,9 @@ from dlrobo.workers import RAY_HELP, Pool
 OBJECTS_HELP = (
     "A directory of meshes (OBJ, STL, PLY, GLB; metres; one object a file) instead of the procedural library."
 )
-SHIPPED_DETECTOR = Path(__file__).resolve().parent / "models" / "detector.safetensors"
+DETECTOR_HELP = "Grasp detector (entry-point group dlrobo.grasp_detectors): lenz2016 (the thesis's cascade), grconvnet."
+MODEL_HELP = "The detector's trained model (default: the one it ships)."
+SHIPPED_DETECTOR = Path(__file__).resolve().parent / "models" / "detector.safetensors"  # the cascade's pair
 
 
 class Regulariser(StrEnum):
@@ -46,6 +48,7 @@ class Viewpoints(StrEnum):
 class GraspTask(Task):
     summary = "Grasp detection from one RGB-D frame (deep two-stage detector), executed by a robot."
     needs = MappingProxyType({"robot": ("rgbd_camera", "parallel_gripper")})
+    extensions = MappingProxyType({"detectors": "dlrobo.grasp_detectors"})
 
     def cli(self) -> typer.Typer:
         app = typer.Typer(no_args_is_help=True, help=self.summary)
@@ -88,6 +91,16 @@ class GraspTask(Task):
                 f"{manifest['negatives']} negative rectangles; {len(manifest['skipped'])} images skipped)"
             )
 
+        @dataset.command("jacquard")
+        def to_jacquard(
+            source: Annotated[Path, typer.Argument(help="A Cornell-format dataset (e.g. one `generate` wrote).")],
+            out: Annotated[Path, typer.Argument(help="Where the Jacquard-style tree goes (one folder per object).")],
+        ) -> None:
+            """Write a Cornell-format set as Jacquard scenes (colour, depth TIFF, mask, grasps.txt; positives only)."""
+            from dlrobo_grasp.commands import convert_to_jacquard  # noqa: PLC0415
+
+            convert_to_jacquard(source, out)
+
         @app.command("train")
         def train(
             data: Annotated[Path, typer.Argument(help="A Cornell-format dataset directory.")],
@@ -95,15 +108,28 @@ class GraspTask(Task):
             regulariser: Annotated[
                 Regulariser, typer.Option(help="First-layer regulariser (sec. 2.5).")
             ] = Regulariser.group_l0_max,
-            iterations: Annotated[int, typer.Option(help="L-BFGS iterations per phase.")] = 200,
+            iterations: Annotated[
+                int | None,
+                typer.Option(help="lenz2016: L-BFGS iterations per phase (200); grconvnet: Adam steps (3000)."),
+            ] = None,
             also: Annotated[
                 list[Path] | None, typer.Option(help="Another dataset to train on as well (repeatable).")
             ] = None,
+            detector: Annotated[
+                str, typer.Option(help="What to train: lenz2016 (the cascade) or grconvnet.")
+            ] = "lenz2016",
+            seed: Annotated[int, typer.Option(help="grconvnet: seed of the weights and the augmentations.")] = 0,
         ) -> None:
-            """Pre-train (sparse auto-encoder) and fine-tune the 50- and 200-unit networks (resumes after a kill)."""
-            from dlrobo_grasp.commands import train as run_training  # noqa: PLC0415
+            """Train a detector (resumes after a kill): the cascade's 50- and 200-unit networks (sparse auto-encoder
+            pre-training, then fine-tuning), or the grasp network."""
+            from dlrobo_grasp import commands  # noqa: PLC0415
 
-            run_training(data, out, regulariser.value, iterations, also)
+            if detector == "grconvnet":
+                commands.train_grconvnet(data, out, 3000 if iterations is None else iterations, also, seed)
+            elif detector == "lenz2016":
+                commands.train(data, out, regulariser.value, 200 if iterations is None else iterations, also)
+            else:
+                raise BadInputError(f"grasp train trains lenz2016 or grconvnet, not {detector!r}")
 
         @app.command("detect")
         def detect(
@@ -120,7 +146,8 @@ class GraspTask(Task):
             ] = None,
             json_out: Annotated[Path | None, typer.Option("--json", help="Write the detection as JSON.")] = None,
             png: Annotated[Path | None, typer.Option(help="Write the frame with the grasp drawn on it.")] = None,
-            model: Annotated[Path | None, typer.Option(help="Detector pair (default: the one shipped).")] = None,
+            model: Annotated[Path | None, typer.Option(help=MODEL_HELP)] = None,
+            detector: Annotated[str, typer.Option(help=DETECTOR_HELP)] = "lenz2016",
             score_map: Annotated[
                 Path | None, typer.Option(help="Write the score map of Fig. 2.10 (best score per plate centre).")
             ] = None,
@@ -132,7 +159,7 @@ class GraspTask(Task):
                 ),
             ] = None,
         ) -> None:
-            """Detect the best grasp rectangle in one RGB-D frame (two-stage cascade)."""
+            """Detect the best grasp rectangle in one RGB-D frame (by default the thesis's two-stage cascade)."""
             from dlrobo_grasp.commands import detect as run_detection  # noqa: PLC0415
 
             robot_class = resolve_backend(robot, ("parallel_gripper",), command="dlrobo grasp detect",
@@ -142,9 +169,8 @@ class GraspTask(Task):
             if chosen not in declared:
                 raise BadInputError(f"{robot} has the gripper settings {', '.join(declared)}, not {chosen!r}")
             widest, closed = declared[chosen]
-            detector = model or SHIPPED_DETECTOR
-            run_detection(rgb, depth, background, (f"{robot} {chosen}", (closed, widest)), detector, json_out, png,
-                          score_map, focal_px)  # fmt: skip
+            run_detection(rgb, depth, background, (f"{robot} {chosen}", (closed, widest)), (detector, model), json_out,
+                          png, score_map, focal_px)  # fmt: skip
 
         @app.command("eval")
         def evaluate(
@@ -163,23 +189,45 @@ class GraspTask(Task):
             ] = Path("out/grasp-eval"),
             workers: Annotated[int, typer.Option(help="Folds run side by side, one process each.")] = 1,
             ray: Annotated[str | None, typer.Option(help=RAY_HELP)] = None,
+            detector: Annotated[
+                list[str] | None,
+                typer.Option(help="Detectors (repeatable): lenz2016 (the thesis's rows, always), grconvnet (its row)."),
+            ] = None,
+            network_iterations: Annotated[int, typer.Option(help="grconvnet: Adam steps a fold.")] = 2000,
         ) -> None:
             """Reproduce Tables 2.1-2.3 (recognition, modalities, detection) by cross-validation."""
             from dlrobo_grasp.commands import evaluate as run_eval  # noqa: PLC0415
 
-            run_eval(data, results, json_out, iterations, folds, max_images, work, Pool(workers, ray))
+            chosen = set(detector or ("lenz2016", "grconvnet"))
+            if chosen - {"lenz2016", "grconvnet"}:
+                raise BadInputError(f"grasp eval trains lenz2016 and grconvnet per fold, not {sorted(chosen)}")
+            steps = network_iterations if "grconvnet" in chosen else 0
+            run_eval(data, results, json_out, iterations, folds, max_images, work, Pool(workers, ray), steps)
 
         @app.command("bench")
         def bench(
             json_out: Annotated[Path | None, typer.Option("--json", help="Write the timings as JSON.")] = None,
             repeats: Annotated[int, typer.Option(help="Runs of each fast path (the median is reported).")] = 5,
             reference_repeats: Annotated[int, typer.Option(help="Runs of the per-rectangle reference.")] = 1,
-            model: Annotated[Path | None, typer.Option(help="Detector pair (default: the one shipped).")] = None,
+            model: Annotated[
+                Path | None, typer.Option(help="The cascade's detector pair (default: the one shipped).")
+            ] = None,
+            detector: Annotated[
+                str,
+                typer.Option(help="lenz2016: the cascade's fast paths; any other: that detector beside the cascade."),
+            ] = "lenz2016",
+            detector_model: Annotated[
+                Path | None, typer.Option(help="That detector's model (default: shipped).")
+            ] = None,
         ) -> None:
             """Time two-stage, exhaustive large-network and per-rectangle reference detection on one frame."""
             from dlrobo_grasp.commands import bench as run_bench  # noqa: PLC0415
+            from dlrobo_grasp.commands import bench_detector  # noqa: PLC0415
 
-            run_bench(model or SHIPPED_DETECTOR, json_out, repeats, reference_repeats)
+            if detector == "lenz2016":
+                run_bench(model, json_out, repeats, reference_repeats)
+            else:
+                bench_detector(detector, detector_model, model, json_out, repeats)
 
         @app.command("run")
         def run(
@@ -189,7 +237,8 @@ class GraspTask(Task):
             distinct: Annotated[int, typer.Option(help="Distinct objects, placed in turn (the thesis: 30).")] = 30,
             objects: Annotated[Path | None, typer.Option(help=OBJECTS_HELP)] = None,
             seed: Annotated[int, typer.Option(help="Seed of the objects, placements and sensor noise.")] = 0,
-            model: Annotated[Path | None, typer.Option(help="Detector pair (default: the one shipped).")] = None,
+            model: Annotated[Path | None, typer.Option(help=MODEL_HELP)] = None,
+            detector: Annotated[str, typer.Option(help=DETECTOR_HELP)] = "lenz2016",
             approach: Annotated[
                 str, typer.Option(help="top-down, or normal: against the surface normal (sec. 2.8's rule).")
             ] = "top-down",
@@ -209,7 +258,7 @@ class GraspTask(Task):
             backend = open_backend(robot, self.needs["robot"], command="dlrobo grasp run", registry=registry_of(ctx),
                                    **shelf)  # fmt: skip
             with backend:
-                run_robot(backend, robot, model or SHIPPED_DETECTOR, trials, distinct, seed, json_out, results,
-                          approach, film)  # fmt: skip
+                run_robot(backend, robot, (detector, model), trials, distinct, seed, json_out, results, approach,
+                          film)  # fmt: skip
 
         return app

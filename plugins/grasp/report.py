@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from dlrobo.files import atomic_write_bytes, atomic_write_json, figure_png
-from dlrobo_grasp.evaluate import POINT_PX, THESIS_DETECTION, THESIS_MODALITIES, THESIS_RECOGNITION
+from dlrobo_grasp.evaluate import GR_ROW, POINT_PX, THESIS_DETECTION, THESIS_MODALITIES, THESIS_RECOGNITION
 from dlrobo_grasp.features import CHANNELS, PATCH
 
 METRICS = ("image_point", "image_rect", "object_point", "object_rect")
@@ -21,7 +21,10 @@ ORDERINGS = (
     ("SAE, struct. reg. two-stage", "SAE, struct. reg., 2nd pass only"),
     ("SAE, struct. reg., 2nd pass only", "SAE, struct. reg., 1st pass only"),
     ("SAE, struct. reg. two-stage", "Jiang et al. (hand-designed features + SVM)"),
+    (GR_ROW, "SAE, struct. reg. two-stage"),  # not the thesis's: the modern network against its cascade
 )
+#: rows beside the thesis's, with what their own papers report on Cornell (rectangle metric)
+REPORTED = {GR_ROW: {"image_rect": 0.977, "object_rect": 0.966, "source": "Kumra et al. 2020, Cornell, RGB-D"}}
 BOOTSTRAP = 2000
 THESIS_ROBOT = (
     "the thesis's two-stage system succeeded in 89% of 100 real trials on a PR2 and 84% on a Baxter (sec. 2.8)"
@@ -51,6 +54,16 @@ def tables(result: dict) -> dict[str, list[dict]]:
         row["thesis"] = dict(zip(METRICS, thesis, strict=True))
         for m in TRIALS:
             if det.get(name, {}).get(m):
+                row[m] = mean(det[name][m])
+                row["images"][m] = len(det[name][m])
+        detection.append(row)
+    for name, reported in REPORTED.items():
+        if name not in det:
+            continue
+        row = {"name": name, **{m: mean(det[name].get(m, [])) for m in METRICS}, "thesis": None,
+               "reported": reported, "images": {m: len(det[name].get(m, [])) for m in METRICS}}  # fmt: skip
+        for m in TRIALS:
+            if det[name].get(m):
                 row[m] = mean(det[name][m])
                 row["images"][m] = len(det[name][m])
         detection.append(row)
@@ -107,7 +120,7 @@ def _md_comparisons(rows: list[dict], thesis: dict) -> list[str]:
                 continue
             low, high = r[m]["ci95"]
             cell = f"{r[m]['difference']:+.3f} ({low:+.3f} .. {high:+.3f})"
-            if m in METRICS:
+            if m in METRICS and thesis.get(r["better"]) and thesis.get(r["worse"]):
                 cell += f" [{thesis[r['better']][m] - thesis[r['worse']][m]:+.3f}]"
             cells.append(cell)
         lines.append(f"| {r['better']} | {r['worse']} | " + " | ".join(cells) + " |")
@@ -133,11 +146,19 @@ def _md_detection(rows: list[dict], meta: dict, ordering: list[dict] | None = No
     header += [m.replace("_", "-wise ") for m in trials]
     lines += ["", "| row | " + " | ".join(header) + " |", "|---" * (len(header) + 1) + "|"]
     for r in rows:
-        cells = [f"{r[m]:.3f} / {r['thesis'][m]:.3f}" for m in METRICS]
+        other = r.get("reported") or {}
+        cells = [f"{r[m]:.3f} / " + (f"{r['thesis'][m]:.3f}" if r["thesis"] else (f"({other[m]:.3f})" if m in other
+                 else "-")) for m in METRICS]  # fmt: skip
         cells += [f"{r[m]:.3f}" if m in r else "-" for m in trials]
         lines.append(f"| {r['name']} | " + " | ".join(cells) + " |")
     if ordering:
         lines += _md_comparisons(ordering, {r["name"]: r["thesis"] for r in rows})
+    for r in rows:
+        if r.get("reported"):
+            lines += [
+                "",
+                f"{r['name']} is not the thesis's: in brackets what its paper reports ({r['reported']['source']}).",
+            ]
     lines += ["", "![detections](grasp-detections.png)", "", "![learned features](grasp-features.png)", ""]
     return "\n".join(lines)
 

@@ -179,7 +179,7 @@ class Trial:
     cause: str = ""  # held, dropped, unreachable, collision, no detection (not graspable: the placement's)
 
 
-def run_trials(robot, pair, robot_name: str, trials: int, objects: int, seed: int,
+def run_trials(robot, detector, robot_name: str, trials: int, objects: int, seed: int,
                log: Callable[[str], None] = print, keep_frames: int = 0, approach: str = "top-down",
                experimenter=None, film: dict | None = None) -> tuple[list[Trial], list]:  # fmt: skip
     """Run `trials` grasp trials over `objects` objects on a connected robot (an RGBDCamera and Grasper);
@@ -192,7 +192,7 @@ def run_trials(robot, pair, robot_name: str, trials: int, objects: int, seed: in
     and the "trial"."""
     from dlrobo.capabilities import TabletopExperimenter  # noqa: PLC0415
     from dlrobo.compose import experimenter_for  # noqa: PLC0415
-    from dlrobo_grasp.detector import detect_two_stage  # noqa: PLC0415
+    from dlrobo_grasp.detectors import GraspQuery  # noqa: PLC0415
 
     if trials < 1 or objects < 1:
         raise BadInputError("--trials and --distinct must be at least 1")
@@ -244,13 +244,10 @@ def run_trials(robot, pair, robot_name: str, trials: int, objects: int, seed: in
                 f"{PLACEMENT_TRIES} placements ({why})")  # fmt: skip
             continue
         rows = searched[setting]  # a viable placement has candidates
-        det = detect_two_stage(pair.small, pair.large, pair.scaler, frame.rgb, frame.depth, rows, frame.intrinsics.fx)
+        det = detector.detect(GraspQuery(frame.rgb, frame.depth, frame.intrinsics.fx, rows, mask))
         robot.select_gripper(setting)
         rect, outcome_held, note, cause = det.rectangle, False, "", "no detection"
-        # the large network's ranking: an unreachable rectangle falls through to the next-ranked one
-        ranked = det.reranked[np.argsort(-det.second_pass)] if det.second_pass is not None else [None]
-        for k, index in enumerate(ranked[:FALL_THROUGH]):
-            rect = det.rectangle if index is None or k == 0 else GraspRectangle.from_center(*rows[index])
+        for k, rect in enumerate(det.rectangles[:FALL_THROUGH]):  # an unreachable one falls through to the next
             command = grasp_command(rect, frame, table_z, settings[setting][1], approach)
             if command is None:
                 note, cause = "no depth at the detected grasp", "no detection"

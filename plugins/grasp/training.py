@@ -69,7 +69,14 @@ def read_image(image: cornell.CornellImage):
     bgr = cv2.imread(str(image.rgb), cv2.IMREAD_COLOR)
     if bgr is None:
         return None
-    depth = cornell.depth_image(image.pcd)
+    if image.pcd.suffix.lower() in (".tif", ".tiff"):  # a Jacquard scene
+        from dlrobo_grasp import jacquard  # noqa: PLC0415
+
+        depth = jacquard.read_depth(image.pcd)
+    else:
+        depth = cornell.depth_image(image.pcd)
+    if depth.shape != bgr.shape[:2]:
+        raise BadInputError(f"{image.rgb.name}: colour {bgr.shape[:2]} and depth {depth.shape} differ in size")
     return np.ascontiguousarray(bgr[..., ::-1]), depth
 
 
