@@ -23,7 +23,7 @@ from typer.core import TyperGroup
 
 from dlrobo import __version__
 from dlrobo.errors import DlroboError, PluginError
-from dlrobo.plugins import Registry, discover, extension_points, strict_plugins
+from dlrobo.plugins import Registry, discover, strict_plugins, task_extensions
 
 stderr = Console(stderr=True, highlight=False, soft_wrap=True)
 
@@ -84,10 +84,8 @@ def _plugins_table(registry: Registry) -> Table:
             info.obj.kind,
             ", ".join(sorted(info.obj.capabilities)),
         )
-    for task in registry.tasks.values():
-        for key, group in task.obj.extensions.items():
-            for i in extension_points(group).values():
-                table.add_row(key.rstrip("s"), i.name, i.version, i.distribution, f"{task.name} plug-in", "")
+    for key, task, i in task_extensions(registry):
+        table.add_row(key.rstrip("s"), i.name, i.version, i.distribution, f"{task} plug-in", "")
     return table
 
 
@@ -109,12 +107,9 @@ def plugins_document(registry: Registry) -> dict[str, list[dict[str, Any]]]:
             for i in registry.backends.values()
         ],
     }
-    for task in registry.tasks.values():
-        for key, group in task.obj.extensions.items():
-            doc.setdefault(key, []).extend(
-                {"name": i.name, "version": i.version, "distribution": i.distribution, "task": task.name}
-                for i in extension_points(group).values()
-            )
+    for key, task, i in task_extensions(registry):
+        doc.setdefault(key, []).append({"name": i.name, "version": i.version, "distribution": i.distribution,
+                                        "task": task})  # fmt: skip
     return doc
 
 

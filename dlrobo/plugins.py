@@ -19,7 +19,7 @@ from importlib import metadata
 from typing import Any
 
 from dlrobo.backend import Backend
-from dlrobo.errors import PluginError
+from dlrobo.errors import BadInputError, PluginError
 from dlrobo.task import Task
 
 TASK_GROUP = "dlrobo.tasks"
@@ -147,11 +147,17 @@ def extension_points(group: str, entry_points: Iterable[Any] | None = None) -> d
     return dict(sorted(found.items()))
 
 
+def task_extensions(registry: Registry) -> Iterable[tuple[str, str, PluginInfo]]:
+    """(key, task name, entry point) of every loaded task's plug-in points, not loaded."""
+    for task in registry.tasks.values():
+        for key, group in task.obj.extensions.items():
+            for info in extension_points(group).values():
+                yield key, task.name, info
+
+
 def load_extension(group: str, name: str, what: str = "plugin", entry_points: Iterable[Any] | None = None) -> Any:
     """The object entry point `name` of `group` names; an unknown name or one that fails to load is a
     one-line error naming the installed ones."""
-    from dlrobo.errors import BadInputError  # noqa: PLC0415
-
     found = extension_points(group, entry_points)
     if name not in found:
         known = ", ".join(found) or "none"

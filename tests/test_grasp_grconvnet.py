@@ -11,6 +11,7 @@ from dlrobo_grasp import cornell, jacquard
 from dlrobo_grasp.grconvnet import (
     WIDTH_SCALE,
     GRConfig,
+    GRConvNet,
     GRModel,
     LabelledFrame,
     grasp_maps,
@@ -214,3 +215,25 @@ def test_the_cli_writes_a_cornell_set_as_jacquard(tmp_path):
     back = cornell.read_rectangles(index.images[0].cpos).rectangles
     assert rectangle_metric(back[0], truths, min_iou=0.999)
     assert (index.images[0].rgb.parent / "7_7_mask.png").is_file()
+
+
+def test_the_fast_forward_gives_the_networks_maps_and_the_query_sizes_the_gripper_without_candidates():
+    from dlrobo_grasp.detectors import GraspQuery
+
+    torch.manual_seed(0)
+    model = GRModel(GRConvNet(SMALL), {})
+    for module in model.net.modules():  # batch-norm statistics of a trained network, not the identity
+        if isinstance(module, torch.nn.BatchNorm2d):
+            module.running_mean.uniform_(-0.5, 0.5)
+            module.running_var.uniform_(0.5, 2.0)
+    x = torch.randn(2, 4, 64, 64)
+    with torch.no_grad():
+        assert torch.allclose(model.forward(x), model.net(x), atol=1e-5)
+    rgb, depth, _ = _scene()
+    mask = depth < 0.58
+    query = GraspQuery(rgb, depth, 500.0, None, mask, (0.0, 0.08))
+    assert query.opening_range() == pytest.approx((1.0, 0.08 * 500.0 / 0.55))  # at the object's depth
+    rows = np.array([[80.0, 60.0, 0.0, 20.0, 10.0], [80.0, 60.0, 0.0, 50.0, 10.0]])
+    assert GraspQuery(rgb, depth, 500.0, rows, mask).opening_range() == (20.0, 50.0)
+    with pytest.raises(BadInputError, match="candidates or the gripper"):
+        GraspQuery(rgb, depth, 500.0, None, mask).opening_range()

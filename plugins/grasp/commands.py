@@ -19,7 +19,7 @@ from dlrobo.workers import Pool
 from dlrobo_grasp import cornell
 from dlrobo_grasp.detector import TOP_CANDIDATES, detect_two_stage, plate_score_maps
 from dlrobo_grasp.rectangles import GraspRectangle
-from dlrobo_grasp.search import candidates, object_mask
+from dlrobo_grasp.search import OFFLINE_SPAN, candidates, object_mask
 from dlrobo_grasp.training import (
     FOCAL_PX,
     TRAIN_PER_LABEL,
@@ -380,9 +380,9 @@ def bench(model: Path | None, json_out: Path | None, repeats: int, reference_rep
 
 def bench_detector(name: str, model: Path | None, cascade_model: Path | None, json_out: Path | None,
                    repeats: int) -> dict:  # fmt: skip
-    """Seconds per frame of detector `name` on the shipped 640x480 frame (the object search, the candidates
-    and the detection: what `grasp run` does per frame), and of the cascade measured the same way in the
-    same run; medians after a warm-up of each."""
+    """Seconds per frame of detector `name` on the shipped 640x480 frame (the object search and the
+    detection; the cascade's also the candidates it scores), and of the cascade in the same run; medians
+    after a warm-up of each."""
     import torch  # noqa: PLC0415
 
     from dlrobo_grasp.detectors import GraspQuery, load_detector  # noqa: PLC0415
@@ -394,10 +394,11 @@ def bench_detector(name: str, model: Path | None, cascade_model: Path | None, js
     depth = _read_depth(SAMPLE / "sample_depth.png")
     background = read_colour(SAMPLE / "sample_background.png", "background image")
 
-    def per_frame(found):
+    def per_frame(found):  # each detector with what it uses: the cascade the candidates, others the span
         def run():
             mask = object_mask(rgb, background, depth)
-            return found.detect(GraspQuery(rgb, depth, FOCAL_PX, candidates(mask, depth, FOCAL_PX), mask.mask))
+            rows = candidates(mask, depth, FOCAL_PX) if found.name == "lenz2016" else None
+            return found.detect(GraspQuery(rgb, depth, FOCAL_PX, rows, mask.mask, OFFLINE_SPAN))
 
         return run
 
@@ -420,7 +421,7 @@ def bench_detector(name: str, model: Path | None, cascade_model: Path | None, js
     print(
         f"{detector.name}: {result['seconds_per_frame'] * 1000:.1f} ms a frame, cascade "
         f"{result['cascade_seconds_per_frame'] * 1000:.1f} ms in the same run ({result['speedup_vs_cascade']:.1f}x; "
-        f"the object search and candidates {search_s * 1000:.1f} ms of each); peak memory "
+        f"the object search and candidates {search_s * 1000:.1f} ms of the cascade's); peak memory "
         f"{result['peak_rss_mib']:.0f} MiB"
     )
     return result

@@ -31,12 +31,22 @@ class GraspQuery:
     rgb: np.ndarray  # (H, W, 3) uint8
     depth: np.ndarray  # (H, W) metres, NaN where missing
     focal_px: float
-    rows: np.ndarray  # (K, 5) the search space's candidates (cx, cy, angle, opening, jaw), px
+    rows: np.ndarray | None  # (K, 5) the search space's candidates (cx, cy, angle, opening, jaw), px
     mask: np.ndarray | None = None  # (H, W) bool: the object the search found
+    span_m: tuple[float, float] | None = None  # the gripper's (smallest, largest) opening, where rows is None
 
     def opening_range(self) -> tuple[float, float]:
-        """The smallest and largest opening (px) the gripper's search space allows on this frame."""
-        return float(self.rows[:, 3].min()), float(self.rows[:, 3].max())
+        """The smallest and largest opening (px) the gripper allows on this frame: the candidates' range, or
+        without candidates the span at the object's median depth."""
+        if self.rows is not None and len(self.rows):
+            return float(self.rows[:, 3].min()), float(self.rows[:, 3].max())
+        if self.span_m is None:
+            raise BadInputError("a grasp query needs the search's candidates or the gripper's span")
+        seen = self.depth[self.mask] if self.mask is not None and self.mask.any() else self.depth
+        z = float(np.nanmedian(seen)) if np.isfinite(seen).any() else float("nan")
+        if not np.isfinite(z) or z <= 0:
+            raise BadInputError("no valid depth on the object to size the gripper's opening in pixels")
+        return max(1.0, self.span_m[0] * self.focal_px / z), self.span_m[1] * self.focal_px / z
 
 
 @dataclass(frozen=True)
@@ -93,6 +103,8 @@ class Lenz2016:
     def detect(self, query: GraspQuery) -> Ranked:
         from dlrobo_grasp.detector import detect_two_stage  # noqa: PLC0415
 
+        if query.rows is None:
+            raise BadInputError("the cascade scores the search's candidate rectangles: the query has none")
         p = self.pair
         det = detect_two_stage(p.small, p.large, p.scaler, query.rgb, query.depth, query.rows, query.focal_px)
         order = np.argsort(-det.second_pass, kind="stable")

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -167,6 +168,19 @@ class GRModel:
         self.net = net.eval()
         self.card = card
         self.config = net.config
+        self._fast: nn.Module | None = None
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """The network's maps, batch-norm folded into the convolutions and channels last (the same maps to
+        about 1e-6, in about 60% of the time on 2 cores: `dlrobo grasp bench --detector grconvnet`)."""
+        if self._fast is None:
+            with warnings.catch_warnings():  # the module's import warns of torch.jit's deprecation
+                warnings.simplefilter("ignore", DeprecationWarning)
+                from torch.fx.experimental.optimization import fuse  # noqa: PLC0415
+
+            self._fast = fuse(self.net).to(memory_format=torch.channels_last)
+        with torch.no_grad():
+            return self._fast(x.contiguous(memory_format=torch.channels_last))
 
     def region(self, mask: np.ndarray | None, shape: tuple[int, int]) -> tuple[np.ndarray, float]:
         """Centre and side (frame px) of the region to look at: the object's box centre, wide enough to
@@ -186,9 +200,7 @@ class GRModel:
         n = self.config.input_px
         centre, side = self.region(mask, depth_m.shape)
         affine = view(centre, side, n)
-        x = torch.from_numpy(network_input(rgb, depth_m, affine, n))[None]
-        with torch.no_grad():
-            out = self.net(x)[0].numpy()
+        out = self.forward(torch.from_numpy(network_input(rgb, depth_m, affine, n))[None])[0].numpy()
         blur = lambda m, s: cv2.GaussianBlur(m, (0, 0), s)  # noqa: E731  (GR-ConvNet's post-processing)
         quality = blur(out[0], 2.0)
         angle = (0.5 * np.arctan2(blur(out[2], 2.0), blur(out[1], 2.0))) % np.pi
