@@ -237,3 +237,21 @@ def test_the_fast_forward_gives_the_networks_maps_and_the_query_sizes_the_grippe
     assert GraspQuery(rgb, depth, 500.0, rows, mask).opening_range() == (20.0, 50.0)
     with pytest.raises(BadInputError, match="candidates or the gripper"):
         GraspQuery(rgb, depth, 500.0, None, mask).opening_range()
+
+
+def test_a_camera_farther_away_sees_a_narrower_region_so_the_object_keeps_its_trained_size():
+    from dataclasses import replace
+
+    from dlrobo_grasp.grconvnet import metric_region
+
+    rgb, depth, truths = _scene()
+    region_m = metric_region([LabelledFrame(rgb, depth, truths, focal_px=500.0)], 96)
+    assert region_m == pytest.approx(96 * 0.55 / 500.0)
+    model = GRModel(GRConvNet(replace(SMALL, region_m=region_m)), {})
+    mask = depth < 0.58
+    centre, near = model.region(mask, depth, 500.0)
+    _, far = model.region(mask, depth * 1.5, 500.0)
+    _, farther = model.region(mask, depth * 3, 500.0)
+    assert np.allclose(centre, (80.0, 60.0)) and near == pytest.approx(96.0) and far == pytest.approx(64.0)
+    assert farther == 39 * 1.25  # never narrower than the object's box (outer pixels 39 apart) with a margin
+    assert model.region(mask, depth * 2)[1] == 96.0  # no focal length: the pixel region

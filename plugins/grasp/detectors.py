@@ -130,5 +130,6 @@ class GRConvNetDetector:
         return cls(GRModel.load(path), path)
 
     def detect(self, query: GraspQuery) -> Ranked:
-        rects, scores = self.model.grasps(query.rgb, query.depth, query.mask, self.TOP, query.opening_range())
+        rects, scores = self.model.grasps(query.rgb, query.depth, query.mask, self.TOP, query.opening_range(),
+                                          query.focal_px)  # fmt: skip
         return Ranked(rects, scores)

@@ -499,11 +499,10 @@ def _fold(index, cases, split, fold_of, fold, folds, iterations, seed, max_image
         rows = search_image(image, rgb, depth)
         hits, rects = _score_image(rows, rgb, depth, truths, svm, large, small, rng)
         if network is not None:  # with the same object and search space: no candidate is a miss for it too
-            found = (
-                None
-                if rows is None
-                else network.detect(GraspQuery(rgb, depth, FOCAL_PX, rows, object_of(image, rgb, depth)))
-            )
+            found = None
+            with contextlib.suppress(BadInputError):  # e.g. no valid depth where it looks: a miss
+                if rows is not None:
+                    found = network.detect(GraspQuery(rgb, depth, FOCAL_PX, rows, object_of(image, rgb, depth)))
             hits[GR_ROW] = (False, False) if found is None else _detect_metrics(found.rectangle, truths)
             if found is not None:
                 rects[GR_ROW] = [found.rectangle]

@@ -42,6 +42,7 @@ class GRConfig:
     kernel: int = 5  # of the first and last convolutions (GR-ConvNet: 9)
     input_px: int = 160  # side of the network's input
     region_px: int = 224  # side of the frame region it sees at zoom 1 (GR-ConvNet: a 224 px crop)
+    region_m: float = 0.0  # that side in metres at the object's depth (set from the training frames; 0: pixels)
     jaw_ratio: float = 0.5  # a detection's jaw / opening (set from the training rectangles)
     seed: int = 0
 
@@ -182,23 +183,30 @@ class GRModel:
         with torch.no_grad():
             return self._fast(x.contiguous(memory_format=torch.channels_last))
 
-    def region(self, mask: np.ndarray | None, shape: tuple[int, int]) -> tuple[np.ndarray, float]:
-        """Centre and side (frame px) of the region to look at: the object's box centre, wide enough to
-        hold the object (at least region_px)."""
-        h, w = shape
+    def region(self, mask: np.ndarray | None, depth_m: np.ndarray, focal_px: float | None = None):
+        """Centre and side (frame px) of the region to look at: the object's box centre; region_m metres at
+        the object's depth where the model knows it and the focal length is given (so a camera farther
+        away than the training one's sees the object at the size it was trained on), else region_px;
+        never smaller than the object's box."""
+        h, w = depth_m.shape
         if mask is None or not mask.any():
             return np.array([w / 2, h / 2]), float(self.config.region_px)
         ys, xs = np.nonzero(mask)
-        side = max(xs.max() - xs.min(), ys.max() - ys.min()) * 1.25
-        return np.array([(xs.min() + xs.max() + 1) / 2, (ys.min() + ys.max() + 1) / 2]), max(
-            float(self.config.region_px), float(side)
-        )
+        side = float(self.config.region_px)
+        if self.config.region_m > 0 and focal_px:
+            z = depth_m[mask]
+            z = z[np.isfinite(z)]
+            if z.size:
+                side = self.config.region_m * focal_px / float(np.median(z))
+        fit = max(xs.max() - xs.min(), ys.max() - ys.min()) * 1.25
+        return np.array([(xs.min() + xs.max() + 1) / 2, (ys.min() + ys.max() + 1) / 2]), max(side, float(fit))
 
-    def maps(self, rgb: np.ndarray, depth_m: np.ndarray, mask: np.ndarray | None = None) -> GraspMaps:
+    def maps(self, rgb: np.ndarray, depth_m: np.ndarray, mask: np.ndarray | None = None,
+             focal_px: float | None = None) -> GraspMaps:  # fmt: skip
         import cv2  # noqa: PLC0415
 
         n = self.config.input_px
-        centre, side = self.region(mask, depth_m.shape)
+        centre, side = self.region(mask, depth_m, focal_px)
         affine = view(centre, side, n)
         out = self.forward(torch.from_numpy(network_input(rgb, depth_m, affine, n))[None])[0].numpy()
         blur = lambda m, s: cv2.GaussianBlur(m, (0, 0), s)  # noqa: E731  (GR-ConvNet's post-processing)
@@ -207,13 +215,14 @@ class GRModel:
         return GraspMaps(quality, angle, blur(out[3], 1.0) * WIDTH_SCALE, affine)
 
     def grasps(self, rgb: np.ndarray, depth_m: np.ndarray, mask: np.ndarray | None = None, top: int = 5,
-               opening_px: tuple[float, float] | None = None) -> tuple[list[GraspRectangle], np.ndarray]:  # fmt: skip
+               opening_px: tuple[float, float] | None = None,
+               focal_px: float | None = None) -> tuple[list[GraspRectangle], np.ndarray]:  # fmt: skip
         """Up to `top` rectangles (frame px) at the quality map's highest local maxima, best first, and
         their quality; peaks off the object's mask (dilated) are left out; openings clipped to
         `opening_px` (the gripper's range in the frame's pixels)."""
         import cv2  # noqa: PLC0415
 
-        m = self.maps(rgb, depth_m, mask)
+        m = self.maps(rgb, depth_m, mask, focal_px)
         n = self.config.input_px
         q = m.quality
         k = 2 * PEAK_DISTANCE + 1
@@ -275,6 +284,18 @@ class LabelledFrame:
     rgb: np.ndarray
     depth: np.ndarray
     positives: list[GraspRectangle]
+    focal_px: float = 580.0  # the datasets' Kinect at 640 px (dlrobo_grasp.training.FOCAL_PX)
+
+
+def metric_region(frames: Sequence[LabelledFrame], region_px: float) -> float:
+    """region_px in metres at the median depth of the frames' positive rectangles' centres."""
+    depths = []
+    for f in frames:
+        for r in f.positives:
+            x, y = (int(v) for v in np.clip(np.round(r.center), 0, np.array(f.depth.shape[::-1]) - 1))
+            if np.isfinite(f.depth[y, x]):
+                depths.append(f.depth[y, x] / f.focal_px)
+    return float(region_px * np.median(depths)) if depths else 0.0
 
 
 def labelled_frames(index, images: Sequence[int] | None = None) -> tuple[list[LabelledFrame], int]:
@@ -302,7 +323,11 @@ def _sample(frame: LabelledFrame, config: GRConfig, rng: np.random.Generator) ->
     """One augmented (input, maps) pair: a region around the positives' centre, shifted, rotated, zoomed."""
     corners = np.concatenate([r.corners for r in frame.positives])
     centre = (corners.min(axis=0) + corners.max(axis=0)) / 2 + rng.uniform(-25, 25, 2)
-    side = max(config.region_px, float(np.ptp(corners, axis=0).max()) * 1.25) / rng.uniform(0.8, 1.25)
+    side = float(config.region_px)
+    if config.region_m > 0:  # the same metric size at every frame's depth (viewpoints that vary)
+        depth = metric_region([frame], 1.0)
+        side = config.region_m / depth if depth > 0 else side
+    side = max(side, float(np.ptp(corners, axis=0).max()) * 1.25) / rng.uniform(0.8, 1.25)
     affine = view(centre, side, config.input_px, float(rng.uniform(0, 2 * np.pi)))
     x = network_input(frame.rgb, frame.depth, affine, config.input_px)
     return x, grasp_maps([transform(r, affine) for r in frame.positives], config.input_px)
@@ -322,7 +347,8 @@ def train(frames: list[LabelledFrame], config: GRConfig, iterations: int, batch:
     if not frames:
         raise BadInputError("no labelled frame with a positive rectangle to train the grasp network on")
     ratio = float(np.median([r.jaw / max(r.opening, 1e-6) for f in frames for r in f.positives]))
-    config = GRConfig(**{**asdict(config), "jaw_ratio": round(ratio, 4)})
+    config = GRConfig(**{**asdict(config), "jaw_ratio": round(ratio, 4),
+                         "region_m": round(metric_region(frames, config.region_px), 4)})  # fmt: skip
     torch.manual_seed(config.seed)
     net = GRConvNet(config)
     optimiser = torch.optim.Adam(net.parameters(), lr=lr)
