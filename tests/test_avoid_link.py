@@ -92,13 +92,19 @@ class Peer:
         return None
 
 
+def _ctrl_c_default() -> None:
+    """In the child before it runs: Ctrl-C as a terminal delivers it, even where the suite itself runs in the
+    background of a non-interactive shell (which starts it, and so its children, with SIGINT ignored)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_a_signing_vehicle_obeys_only_signed_fresh_messages_from_a_plain_pymavlink_peer(tmp_path):
     key, other, new = (bytes([b]) * 32 for b in (1, 2, 3))
     (tmp_path / "key").write_bytes(key)
     port = _free_udp_port()
     sim = [sys.executable, "-m", "dlrobo_airrobot", "sim", "--address", f"udpin:127.0.0.1:{port}"]
     process = subprocess.Popen([*sim, "--signing-key", str(tmp_path / "key")], stdout=subprocess.PIPE,
-                               stderr=subprocess.PIPE, text=True)  # fmt: skip
+                               stderr=subprocess.PIPE, text=True, preexec_fn=_ctrl_c_default)  # fmt: skip
     try:
         peer = Peer(port)  # its heartbeats are unsigned: dropped
         peer.sign(key)
@@ -225,11 +231,13 @@ def _fuzz(port: int, gcs_port: int, n: int, seconds: float, seed: int = 0) -> No
                 time.sleep(pause)
 
 
-def _trial(vehicle) -> dict:
-    """A flight of the avoidance experiment: a scene, one frame, the first motion, flown."""
+def _trial(vehicle, scene_set=lambda: None) -> dict:
+    """A flight of the avoidance experiment: a scene, one frame, the first motion, flown; `scene_set` is
+    called once the scene is reset."""
     from dlrobo_avoid.flight import fly
 
     vehicle.reset(seed=7, obstacle_class="trees", speedup=10)
+    scene_set()
     image = vehicle.capture_image()
     lab = vehicle.experimenter()
     avoided = fly(vehicle, lab, "diagonal-left")
@@ -244,8 +252,7 @@ def test_ten_thousand_bad_packets_during_a_flight_are_counted_and_change_nothing
     gcs_port = vehicle.link.port.getsockname()[1]
     port = int(vehicle.vehicle_address.rsplit(":", 1)[1])
     fuzzer = threading.Thread(target=_fuzz, args=(port, gcs_port, 10_000, 0.8 * seconds))
-    fuzzer.start()
-    fuzzed = _trial(vehicle)
+    fuzzed = _trial(vehicle, fuzzer.start)  # the scene reset first (a flood may drop its few replies), then fuzzed
     fuzzer.join()
     counted = vehicle.param("SIM_RX_BAD") - bad_before
     assert 9_500 <= counted <= 10_000, counted  # every datagram counted once (a few lost to the socket buffer)

@@ -210,7 +210,14 @@ def test_ctrl_c_during_a_cut_stops_both_processes_in_one_line(tmp_path):
     from pathlib import Path
 
     cmd = [sys.executable, "-m", "dlrobo", "cut", "run", "--material", "potato", "--seconds", "30"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    proc = subprocess.Popen(
+        cmd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )  # not the shell's SIG_IGN
     children = Path(f"/proc/{proc.pid}/task/{proc.pid}/children")
 
     def optimiser_started() -> bool:  # a spawned multiprocessing child (not the resource tracker, nor a
