@@ -21,11 +21,11 @@ from _probe import finish, log
 from dlrobo_grasp import cornell
 from dlrobo_grasp.dataset import TrialJudge
 from dlrobo_grasp.detectors import GraspQuery, GRConvNetDetector, load_detector
-from dlrobo_grasp.evaluate import POINT_PX, object_of, search_image
+from dlrobo_grasp.evaluate import POINT_PX, search_object
 from dlrobo_grasp.grconvnet import GRConfig, GRModel, labelled_frames, train
 from dlrobo_grasp.rectangles import point_metric, rectangle_metric
 from dlrobo_grasp.report import paired_difference
-from dlrobo_grasp.training import FOCAL_PX, read_image
+from dlrobo_grasp.training import FOCAL_PX, labelled_images
 
 
 def study(args) -> dict:
@@ -45,17 +45,12 @@ def study(args) -> dict:
     detectors = {"GR-ConvNet": network, "cascade (shipped)": load_detector("lenz2016")}
     judge = TrialJudge.for_data(args.data)
     per_image: dict[str, dict[str, list[float]]] = {n: {"rect": [], "point": [], "trial": []} for n in detectors}
-    for n, k in enumerate(test_images):
-        image = index.images[k]
-        read = read_image(image)
-        truths = cornell.read_rectangles(image.cpos).rectangles
-        if read is None or not truths:
+    for n, (image, rgb, depth, truths) in enumerate(labelled_images(index, test_images)):
+        if rgb is None:
             continue
-        rgb, depth = read
-        rows = search_image(image, rgb, depth)
+        mask, rows = search_object(image, rgb, depth)
         for name, detector in detectors.items():
-            found = None if rows is None else detector.detect(GraspQuery(rgb, depth, FOCAL_PX, rows,
-                                                                         object_of(image, rgb, depth)))  # fmt: skip
+            found = None if rows is None else detector.detect(GraspQuery(rgb, depth, FOCAL_PX, rows, mask))
             r = None if found is None else found.rectangle
             per_image[name]["rect"].append(float(r is not None and rectangle_metric(r, truths)))
             per_image[name]["point"].append(float(r is not None and point_metric(r, truths, POINT_PX)))

@@ -108,20 +108,13 @@ def convert_to_jacquard(source: Path, out: Path) -> int:
     mask is the object the search finds (against the image's background where it has one)."""
     from dlrobo_grasp import jacquard  # noqa: PLC0415
     from dlrobo_grasp.evaluate import object_of  # noqa: PLC0415
-    from dlrobo_grasp.training import read_image  # noqa: PLC0415
+    from dlrobo_grasp.training import labelled_images  # noqa: PLC0415
 
-    index = cornell.scan(source)
     written = skipped = 0
-    for image in index.images:
-        try:
-            read = read_image(image)
-            positives = cornell.read_rectangles(image.cpos).rectangles
-        except BadInputError:
-            read, positives = None, []
-        if read is None or not positives:
+    for image, rgb, depth, positives in labelled_images(cornell.scan(source)):
+        if rgb is None:
             skipped += 1
             continue
-        rgb, depth = read
         mask = object_of(image, rgb, depth)
         name = f"{image.object_id if image.object_id is not None else image.number}"
         jacquard.write_scene(Path(out) / name, f"{image.number}_{name}", rgb, depth, mask, positives)

@@ -51,9 +51,9 @@ from dlrobo_grasp.training import (
     SMALL,
     Cases,
     fingerprint,
+    labelled_images,
     load_cases,
     load_weights,
-    read_image,
     save_weights,
     skipped_note,
 )
@@ -489,20 +489,16 @@ def _fold(index, cases, split, fold_of, fold, folds, iterations, seed, max_image
         log("  recognition: " + ", ".join(f"{n} {v:.3f}" for n, v in recognition.items()))
     detection: dict[str, dict[str, list[float]]] = {}
     examples = []
-    for k in test_images[:max_images]:
-        image = index.images[k]
-        read = read_image(image)
-        truths = cornell.read_rectangles(image.cpos).rectangles
-        if read is None or not truths:
+    for image, rgb, depth, truths in labelled_images(index, test_images[:max_images]):
+        if rgb is None:
             continue
-        rgb, depth = read
-        rows = search_image(image, rgb, depth)
+        mask, rows = search_object(image, rgb, depth)
         hits, rects = _score_image(rows, rgb, depth, truths, svm, large, small, rng)
         if network is not None:  # with the same object and search space: no candidate is a miss for it too
             found = None
             with contextlib.suppress(BadInputError):  # e.g. no valid depth where it looks: a miss
                 if rows is not None:
-                    found = network.detect(GraspQuery(rgb, depth, FOCAL_PX, rows, object_of(image, rgb, depth)))
+                    found = network.detect(GraspQuery(rgb, depth, FOCAL_PX, rows, mask))
             hits[GR_ROW] = (False, False) if found is None else _detect_metrics(found.rectangle, truths)
             if found is not None:
                 rects[GR_ROW] = [found.rectangle]
@@ -581,16 +577,21 @@ def object_of(image: cornell.CornellImage, rgb: np.ndarray, depth: np.ndarray) -
     return None if found is None else found.mask
 
 
-def search_image(image: cornell.CornellImage, rgb: np.ndarray, depth: np.ndarray) -> np.ndarray | None:
-    """The PR2 search space's candidates on the object the image shows; None where no object or no fitting
-    candidate is found, which the eval counts as a miss."""
+def search_object(image: cornell.CornellImage, rgb: np.ndarray, depth: np.ndarray):
+    """(the object's mask, the PR2 search space's candidates on it); None for what is not found (no object,
+    or no fitting candidate), which the eval counts as a miss."""
     found = _object(image, rgb, depth)
     if found is None:
-        return None
+        return None, None
     try:
-        return candidates(found, depth, FOCAL_PX)
+        return found.mask, candidates(found, depth, FOCAL_PX)
     except Exception:
-        return None
+        return found.mask, None
+
+
+def search_image(image: cornell.CornellImage, rgb: np.ndarray, depth: np.ndarray) -> np.ndarray | None:
+    """The candidates of `search_object`."""
+    return search_object(image, rgb, depth)[1]
 
 
 def _score_image(rows, rgb, depth, truths, svm, large, small, rng) -> tuple[dict, dict]:

@@ -301,21 +301,14 @@ def metric_region(frames: Sequence[LabelledFrame], region_px: float) -> float:
 def labelled_frames(index, images: Sequence[int] | None = None) -> tuple[list[LabelledFrame], int]:
     """The frames (colour, depth, positive rectangles) of `images` of a dataset index (all by default), and
     how many were skipped (unreadable, or no positive rectangle)."""
-    from dlrobo_grasp import cornell  # noqa: PLC0415
-    from dlrobo_grasp.training import read_image  # noqa: PLC0415
+    from dlrobo_grasp.training import labelled_images  # noqa: PLC0415
 
     frames, skipped = [], 0
-    for k in range(len(index.images)) if images is None else images:
-        image = index.images[k]
-        try:
-            read = read_image(image)
-            positives = cornell.read_rectangles(image.cpos).rectangles
-        except BadInputError:
-            read, positives = None, []
-        if read is None or not positives:
+    for _, rgb, depth, positives in labelled_images(index, images):
+        if rgb is None:
             skipped += 1
-            continue
-        frames.append(LabelledFrame(read[0], read[1], positives))
+        else:
+            frames.append(LabelledFrame(rgb, depth, positives))
     return frames, skipped
 
 

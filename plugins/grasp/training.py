@@ -80,6 +80,22 @@ def read_image(image: cornell.CornellImage):
     return np.ascontiguousarray(bgr[..., ::-1]), depth
 
 
+def labelled_images(index: cornell.CornellIndex, images=None):
+    """(image, rgb, depth, positive rectangles) of `images` of an index (all by default), in order; an
+    image that is unreadable or has no positive rectangle comes as (image, None, None, [])."""
+    for k in range(len(index.images)) if images is None else images:
+        image = index.images[k]
+        try:
+            read = read_image(image)
+            positives = cornell.read_rectangles(image.cpos).rectangles
+        except BadInputError:
+            read, positives = None, []
+        if read is None or not positives:
+            yield image, None, None, []
+        else:
+            yield image, read[0], read[1], positives
+
+
 def load_cases(index: cornell.CornellIndex, images: list[int] | None = None, read=read_image) -> Cases:
     """The labelled rectangles' features of `images` (all by default); `read` gives an image's (rgb, depth)."""
     chosen = range(len(index.images)) if images is None else images
