@@ -175,10 +175,14 @@ class TabletopExperimenter(Protocol):
 
 @runtime_checkable
 class DatasetExperimenter(Protocol):
-    """A labelling rig's experimenter: places objects and moves the camera (table frame), and knows the
-    exact depth of the last frame."""
+    """A labelling rig's experimenter: places objects, stages the table and light, moves the camera (table
+    frame), knows the exact depth of the last frame and what its object set holds."""
 
     def catalogue(self) -> list[dict[str, Any]]: ...
+
+    def describe(self) -> dict[str, Any]: ...
+
+    def stage(self, seed: int, clutter: int = 0) -> None: ...
 
     def place(self, object_id: int, x: float, y: float, yaw: float, seed: int = 0) -> None: ...
 

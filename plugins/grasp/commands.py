@@ -439,9 +439,12 @@ def evaluate(data: Path, results: Path, json_out: Path | None, iterations: int, 
         workers=workers,
         network_iterations=network_iterations,
     )
+    from dlrobo_grasp.dataset import object_set_of  # noqa: PLC0415
+
     meta = {
         "command": command_line(),
         "data": str(data),
+        "object_set": object_set_of(data),
         "images": result["images"],
         "rectangles": result["rectangles"],
         "folds": folds,

@@ -73,8 +73,15 @@ def read_rectangles(path: str | Path) -> Rectangles:
 
 
 def write_rectangles(path: str | Path, rectangles: list[GraspRectangle]) -> Path:
-    text = "".join(f"{x:.4f} {y:.4f}\n" for r in rectangles for x, y in r.corners)  # replays within 1e-4 px
+    text = "".join(f"{x:.4f} {y:.4f}\n" for r in rectangles for x, y in r.corners)  # see `as_written`
     return atomic_write_bytes(path, text.encode())
+
+
+def as_written(rect: GraspRectangle) -> GraspRectangle:
+    """The rectangle exactly as `write_rectangles` stores and `read_rectangles` reads it back (corners to
+    1e-4 px): what a labelling trial executes, so that replaying the file repeats the trial bit for bit (a
+    grasp at the edge of holding can turn on a 1e-5 px change)."""
+    return GraspRectangle(np.array([[float(f"{x:.4f}"), float(f"{y:.4f}")] for x, y in rect.corners]))
 
 
 def read_pcd(path: str | Path, width: int = WIDTH, height: int = HEIGHT) -> np.ndarray:

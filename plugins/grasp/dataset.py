@@ -1,8 +1,11 @@
 """`dlrobo grasp dataset generate`: a Cornell-format grasping dataset rendered and labelled in SAPIEN.
 
-Image i is drawn from the seed sequence (seed, i): an object of the procedural library (its id is the
-object id of z.txt), placed on the white table at a random position and yaw, seen by the Kinect-like
-camera (with its noise and missing returns), plus the bare table as background image. Candidate
+Image i is drawn from the seed sequence (seed, i): an object of the object set (its id is the object id of
+z.txt), placed on the table at a random position and yaw, seen by the Kinect-like camera (with its noise
+and missing returns), plus the bare table as background image. The object set is "household" by default
+(real meshes and textured procedural objects, framed as Cornell's frames are: the camera 0.5 m from the
+table at 70 degrees, the table's texture and the light drawn per image; see docs/grasp.md) or "primitives"
+(the flat-coloured primitive library of dataset version 5 and its camera, 0.59 m at 62 degrees). Candidate
 rectangles come from the detection search space (background subtraction, PR2 gripper limits); MAX_TRIALS
 of them (see `trial_order`) are executed as simulated grasp trials, the gripper opened to the rectangle's
 opening. Every success is written as a positive, and as many failures as there are successes (at least
@@ -18,6 +21,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -32,19 +36,23 @@ from dlrobo_grasp import cornell
 from dlrobo_grasp.rectangles import GraspRectangle
 from dlrobo_grasp.robot import top_down_grasp
 
-FORMAT, VERSION = "dlrobo-grasp-dataset", 5  # 4: spread trials, every success kept; 5: rendered by the lab backend
+FORMAT, VERSION = "dlrobo-grasp-dataset", 6  # 4: spread trials, every success kept; 5: rendered by the lab backend;
+# 6: object sets (household by default) with their framing
 PRESETS = {"cornell": 1000, "medium": 500, "small": 200, "tiny": 3}
 VIEWPOINTS = ("fixed", "varied")
 MAX_TRIALS, MIN_NEGATIVES = 192, 12
 LAB = "tabletop-lab"  # the backend that renders and labels the dataset
-DATASET_CAMERA_EYE = (-0.28, 0.0, 0.52)  # the fixed viewpoint, table frame: 0.59 m away, 62 deg down
+DATASET_CAMERA_EYE = (-0.28, 0.0, 0.52)  # the primitives' fixed viewpoint, table frame: 0.59 m away, 62 deg down
+CORNELL_CAMERA_EYE = (-0.171, 0.0, 0.470)  # the household set's: 0.50 m away, 70 deg down (docs/grasp.md)
+OBJECT_SETS = ("household", "primitives")
 _STATE: dict = {}
 
 
-def _grasp_of(row: np.ndarray, depth: np.ndarray, frame: RGBDFrame) -> GraspCommand | None:
+def _grasp_of(rect: GraspRectangle, depth: np.ndarray, frame: RGBDFrame) -> GraspCommand | None:
     """The top-down grasp a rectangle stands for (`dlrobo_grasp.robot.top_down_grasp`, table at z = 0), the
     jaws opened to the rectangle's opening, as a GraspCommand in the rig's table frame."""
-    grasp = top_down_grasp(row, depth, frame.to_world)
+    cx, cy = rect.center
+    grasp = top_down_grasp(np.array([cx, cy, rect.angle, rect.opening, rect.jaw]), depth, frame.to_world)
     if grasp is None:
         return None
     x, y, z, yaw, opening = grasp
@@ -59,15 +67,15 @@ def _listing(objects: str | None) -> tuple:
     return tuple(sorted((p.name, p.stat().st_size, p.stat().st_mtime_ns) for p in Path(objects).iterdir()))
 
 
-def lab(name: str = LAB, objects: str | None = None):
+def lab(name: str = LAB, objects: str | None = None, object_set: str = "household"):
     """(the connected labelling rig, its experimenter), one per process: the `tabletop-lab` backend by default,
-    with the procedural library or the meshes of the directory `objects`."""
+    with the object set `object_set` or the meshes of the directory `objects`."""
     from dlrobo.capabilities import DatasetExperimenter  # noqa: PLC0415
     from dlrobo.compose import experimenter_for, open_backend  # noqa: PLC0415
 
-    key = (name, objects, _listing(objects))
+    key = (name, objects, _listing(objects), object_set)
     if _STATE.get("key") != key:
-        shelf = {"objects": objects} if objects else {}
+        shelf = {"objects": objects} if objects else {"object_set": object_set}
         rig = open_backend(name, ("rgbd_camera", "parallel_gripper"), command="dlrobo grasp dataset generate",
                            option="--lab", **shelf)  # fmt: skip
         rig.connect()
@@ -115,19 +123,47 @@ def viewpoint(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     return target + distance * ahead, target
 
 
-def _scene(index: int, seed: int, viewpoints: str = "fixed", background: bool = False, objects: str | None = None):
+@dataclass(frozen=True)
+class Recipe:
+    """How a dataset's images are drawn, as its manifest records it: `object_set` ("household" or
+    "primitives"), `objects` (a directory of meshes instead, or None), `viewpoints` ("fixed" or "varied"),
+    `clutter` (objects near the frame's edges), `seed`. Datasets of version 5 and earlier were drawn from the
+    primitives or a mesh directory, seen from the primitives' camera on the plain table."""
+
+    seed: int = 0
+    viewpoints: str = "fixed"
+    object_set: str = "household"
+    objects: str | None = None
+    clutter: int = 0
+
+    @property
+    def staged(self) -> bool:  # the table and light drawn per image, the Cornell-like camera
+        return self.object_set == "household"
+
+    @classmethod
+    def of(cls, manifest: dict) -> Recipe:
+        legacy = int(manifest.get("version", 0)) < 6
+        return cls(int(manifest.get("seed", 0)), str(manifest.get("viewpoints", "fixed")),
+                   "primitives" if legacy else str(manifest.get("object_set", "household")),
+                   manifest.get("objects"), int(manifest.get("clutter", 0)))  # fmt: skip
+
+
+def _scene(index: int, recipe: Recipe, background: bool = False):
     """(rig, experimenter, object, frame, exact depth, rng, background frame or None) of image `index`: the
-    recipe of the module docstring, shared by the generation and by `TrialJudge`. `viewpoints`: "fixed"
-    (the dataset camera) or "varied" (`viewpoint`, drawn after the object and its placement)."""
-    if viewpoints not in VIEWPOINTS:
-        raise BadInputError(f"viewpoints must be one of {', '.join(VIEWPOINTS)}, got {viewpoints!r}")
-    rig, person = lab(objects=objects)
-    rng = np.random.default_rng([seed, index])
+    recipe of the module docstring, shared by the generation and by `TrialJudge`. `recipe.viewpoints`: "fixed"
+    (the set's camera) or "varied" (`viewpoint`, drawn after the object and its placement)."""
+    if recipe.viewpoints not in VIEWPOINTS:
+        raise BadInputError(f"viewpoints must be one of {', '.join(VIEWPOINTS)}, got {recipe.viewpoints!r}")
+    rig, person = lab(objects=recipe.objects, object_set=recipe.object_set)
+    rng = np.random.default_rng([recipe.seed, index])
     catalogue = person.catalogue()
     obj = catalogue[int(rng.integers(len(catalogue)))]
     x, y, yaw = rng.uniform(-0.05, 0.05), rng.uniform(-0.05, 0.05), rng.uniform(0, 2 * np.pi)
-    person.look(*(viewpoint(rng) if viewpoints == "varied" else (DATASET_CAMERA_EYE, (0.0, 0.0, 0.0))))
+    eye = CORNELL_CAMERA_EYE if recipe.staged else DATASET_CAMERA_EYE
+    person.look(*(viewpoint(rng) if recipe.viewpoints == "varied" else (eye, (0.0, 0.0, 0.0))))
     noise = int(rng.integers(2**31))
+    if recipe.staged:
+        person.stage(noise + 2, recipe.clutter)
     bare = None
     if background:
         person.clear(seed=noise + 1)
@@ -142,8 +178,8 @@ class TrialJudge:
     grasp trial that labelled it, on the very scene of the image (the simulated counterpart of the
     thesis's robot experiments, sec. 2.8). `for_data` gives None for any other directory (real Cornell)."""
 
-    def __init__(self, seed: int, viewpoints: str = "fixed", objects: str | None = None) -> None:
-        self.seed, self.viewpoints, self.objects = seed, viewpoints, objects
+    def __init__(self, recipe: Recipe) -> None:
+        self.recipe = recipe
         self._image: tuple[int, tuple] | None = None
         self._outcomes: dict[tuple, bool] = {}  # the current image's executed rectangles (trials are deterministic)
 
@@ -155,40 +191,42 @@ class TrialJudge:
             return None
         if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
             return None
-        return cls(int(manifest.get("seed", 0)), str(manifest.get("viewpoints", "fixed")), manifest.get("objects"))
+        return cls(Recipe.of(manifest))
 
     def executes(self, index: int, rect: GraspRectangle) -> bool:
         """Whether the gripper, sent to `rect` in image `index`, lifts the object and holds it."""
         if self._image is None or self._image[0] != index:
-            self._image, self._outcomes = (index, _scene(index, self.seed, self.viewpoints, objects=self.objects)), {}
+            self._image, self._outcomes = (index, _scene(index, self.recipe)), {}
         rig, person, _, frame, exact, _, _ = self._image[1]
-        cx, cy = rect.center
-        row = (cx, cy, rect.angle, rect.opening, rect.jaw)
+        rect = cornell.as_written(rect)  # a detection: as its file would hold it; a label: unchanged
+        row = tuple(rect.corners.ravel())
         if row not in self._outcomes:  # rows of Table 2.3 often detect the same rectangle
-            command = _grasp_of(np.array(row), exact, frame)
+            command = _grasp_of(rect, exact, frame)
             self._outcomes[row] = command is not None and person.judge(rig.grasp(command)) == "held"
         return self._outcomes[row]
 
 
-def _render_one(job: tuple[int, int, str, str, str | None]) -> dict:
-    index, seed, out, viewpoints, objects = job
+def _render_one(job: tuple[int, str, Recipe]) -> dict:
+    index, out, recipe = job
     from dlrobo_grasp.search import candidates, object_mask  # noqa: PLC0415
 
-    rig, person, obj, frame, exact, rng, background = _scene(index, seed, viewpoints, background=True, objects=objects)
+    rig, person, obj, frame, exact, rng, background = _scene(index, recipe, background=True)
     record = {"index": index, "object_id": obj["object_id"], "category": obj["category"], "name": obj["name"],
-              "viewpoints": viewpoints, "version": VERSION}  # fmt: skip
+              "viewpoints": recipe.viewpoints, "version": VERSION}  # fmt: skip
     try:
-        found = object_mask(frame.rgb, background.rgb)
+        depths = (frame.depth, background.depth) if recipe.staged else (None, None)  # white on white: by depth too
+        found = object_mask(frame.rgb, background.rgb, *depths)
         rows = candidates(found, exact, frame.intrinsics.fx)
     except BadInputError as exc:
         return {**record, "skipped": str(exc)}
     positives, negatives = [], []
     order = trial_order(rows, found.mask, rng)
     for k in order:
-        command = _grasp_of(rows[k], exact, frame)
+        rect = cornell.as_written(GraspRectangle.from_center(*rows[k]))  # executed as the file will hold it
+        command = _grasp_of(rect, exact, frame)
         if command is not None:
             held = person.judge(rig.grasp(command)) == "held"
-            (positives if held else negatives).append(GraspRectangle.from_center(*rows[k]))
+            (positives if held else negatives).append(rect)
     negatives = negatives[: max(MIN_NEGATIVES, len(positives))]
     if not positives:
         return {**record, "skipped": "no grasp trial succeeded"}
@@ -211,20 +249,30 @@ def generate(
     progress: Callable[[int, int], None] | None = None,
     viewpoints: str = "fixed",
     objects: Path | None = None,
+    object_set: str = "household",
+    clutter: int = 0,
 ) -> dict:
     """Render and label the dataset into `out` (resuming what is there); returns the manifest. `objects`: a
-    directory of meshes to draw the objects from instead of the procedural library."""
+    directory of meshes to draw the objects from instead of `object_set`; `clutter`: objects near the
+    frame's edges (household set only)."""
     if preset not in PRESETS:
         raise BadInputError(f"unknown preset {preset!r}; choose from {', '.join(PRESETS)}")
     if viewpoints not in VIEWPOINTS:
         raise BadInputError(f"viewpoints must be one of {', '.join(VIEWPOINTS)}, got {viewpoints!r}")
+    if object_set not in OBJECT_SETS:
+        raise BadInputError(f"object set must be one of {', '.join(OBJECT_SETS)}, got {object_set!r}")
+    if not 0 <= clutter <= 6 or (clutter and object_set != "household"):
+        raise BadInputError(f"clutter must be 0-6 objects, with the household set only (got {clutter})")
     shelf = None
     if objects is not None:
         shelf = str(Path(objects).resolve())
         lab(objects=shelf)  # every mesh read and decomposed (cached) before any image: a bad one is an error now
+    recipe = Recipe(seed, viewpoints, object_set, shelf, clutter)
+    described = describe(recipe)
     out = output_directory(out, FORMAT)
     total = PRESETS[preset]
-    with RecordLog(out / "records.jsonl", {"seed": seed, **({"objects": shelf} if shelf else {})}) as log:
+    head = {"seed": seed, "objects": shelf, "object_set": object_set, "clutter": clutter}
+    with RecordLog(out / "records.jsonl", head) as log:
         done = log.load(lambda r: "skipped" in r or (out / f"pcd{int(r['index']):04d}r.png").exists())
         other = {r.get("viewpoints", "fixed") for r in done.values()} - {viewpoints}
         if other:
@@ -235,7 +283,7 @@ def generate(
                                 "generate into a new directory")  # fmt: skip
         if progress:
             progress(len(done), total)
-        jobs = [(i, seed, str(out), viewpoints, shelf) for i in range(total) if i not in done]
+        jobs = [(i, str(out), recipe) for i in range(total) if i not in done]
         for rec in map_jobs(_render_one, jobs, workers):
             log.append(rec)
             done[rec["index"]] = rec
@@ -254,6 +302,9 @@ def generate(
         "viewpoints": viewpoints,
         "seed": seed,
         "objects": shelf,
+        "object_set": object_set,
+        "clutter": clutter,
+        "object_set_description": described,
         "images": kept,
         "skipped": [done[i] for i in range(total) if "skipped" in done[i]],
         "positives": sum(r["positives"] for r in kept),
@@ -261,3 +312,23 @@ def generate(
     }
     atomic_write_json(out / "manifest.json", manifest)
     return manifest
+
+
+def describe(recipe: Recipe) -> dict:
+    """What the recipe's object set holds, as the labelling rig's experimenter tells it: its name, how many
+    objects of each origin, the packages its meshes come from with their licences, and a one-line notice
+    per package that is missing (the set then holds the procedural objects alone)."""
+    return lab(objects=recipe.objects, object_set=recipe.object_set)[1].describe()
+
+
+def object_set_of(root: str | Path) -> str:
+    """The object set a dataset directory was drawn from, as its manifest says ("household", "primitives",
+    "meshes of DIR"), or "not generated by dlrobo" (a real Cornell or Jacquard tree)."""
+    try:
+        manifest = json.loads((Path(root) / "manifest.json").read_text())
+    except (OSError, ValueError):
+        manifest = None
+    if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
+        return "not generated by dlrobo"
+    recipe = Recipe.of(manifest)
+    return f"meshes of {recipe.objects}" if recipe.objects else recipe.object_set

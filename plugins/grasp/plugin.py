@@ -45,6 +45,11 @@ class Viewpoints(StrEnum):
     varied = "varied"
 
 
+class ObjectSet(StrEnum):
+    household = "household"
+    primitives = "primitives"
+
+
 class GraspTask(Task):
     summary = "Grasp detection from one RGB-D frame (deep two-stage detector), executed by a robot."
     needs = MappingProxyType({"robot": ("rgbd_camera", "parallel_gripper")})
@@ -68,6 +73,14 @@ class GraspTask(Task):
             workers: Annotated[int, typer.Option(help="Rendering processes.")] = 1,
             ray: Annotated[str | None, typer.Option(help=RAY_HELP)] = None,
             objects: Annotated[Path | None, typer.Option(help=OBJECTS_HELP)] = None,
+            object_set: Annotated[
+                ObjectSet,
+                typer.Option(
+                    help="household: real meshes and textured procedural objects, Cornell-like framing; "
+                    "primitives: the flat-coloured primitive library (dataset version 5)."
+                ),
+            ] = ObjectSet.household,
+            clutter: Annotated[int, typer.Option(help="Objects near the frame's edges (household, 0-6).")] = 0,
         ) -> None:
             """Render objects in SAPIEN and label rectangles by simulated grasp trials (Cornell format)."""
             from rich.console import Console  # noqa: PLC0415
@@ -85,11 +98,46 @@ class GraspTask(Task):
                     lambda done, total: update("render and grasp", done / total),
                     viewpoints.value,
                     objects,
+                    object_set.value,
+                    clutter,
                 )
+            for notice in manifest["object_set_description"]["notices"]:
+                console.print(notice)
             console.print(
                 f"wrote {len(manifest['images'])} images to {out} ({manifest['positives']} positive and "
                 f"{manifest['negatives']} negative rectangles; {len(manifest['skipped'])} images skipped)"
             )
+
+        @dataset.command("sheet")
+        def sheet(
+            data: Annotated[Path, typer.Argument(help="A Cornell-format dataset directory.")],
+            png: Annotated[Path, typer.Option(help="Where the picture sheet goes.")] = Path("out/grasp-sheet.png"),
+            count: Annotated[int, typer.Option(help="Frames on the sheet.")] = 24,
+            json_out: Annotated[Path | None, typer.Option("--json", help="Write the framing figures here.")] = None,
+        ) -> None:
+            """Draw frames of a set with their positive rectangles, and print its framing figures (object and
+            rectangle sizes in pixels): what a person checks first in a new dataset."""
+            from rich.console import Console  # noqa: PLC0415
+
+            from dlrobo.files import atomic_write_bytes, atomic_write_json  # noqa: PLC0415
+            from dlrobo_grasp.report import dataset_sheet  # noqa: PLC0415
+
+            if count < 1:
+                raise BadInputError("--count must be at least 1")
+            picture, figures = dataset_sheet(data, count)
+            atomic_write_bytes(png, picture)
+            if json_out is not None:
+                atomic_write_json(json_out, figures)
+            box, share = figures["object_box_px_quartiles"], figures["object_frame_share_median"]
+            console = Console()
+            console.print(f"wrote {png}: {min(count, figures['images'])} of {figures['images']} frames")
+            if box is not None:
+                console.print(f"object box {box[1]:.0f} px (quartiles {box[0]:.0f}-{box[2]:.0f}), "
+                              f"{100 * share:.1f}% of the frame")  # fmt: skip
+            if figures["positive_opening_px_quartiles"] is not None:
+                o, j = figures["positive_opening_px_quartiles"], figures["positive_jaw_px_quartiles"]
+                console.print(f"positives: opening {o[1]:.0f} px ({o[0]:.0f}-{o[2]:.0f}), jaw {j[1]:.0f} px "
+                              f"({j[0]:.0f}-{j[2]:.0f})")  # fmt: skip
 
         @dataset.command("jacquard")
         def to_jacquard(

@@ -393,3 +393,80 @@ def write_robot(result: dict, frames: list, results: Path) -> list[Path]:
         atomic_write_bytes(stem.with_suffix(".md"), _robot_md(result).encode()),
         atomic_write_bytes(stem.with_suffix(".png"), robot_png(frames)),
     ]
+
+
+SHEET_RECTANGLES = 16
+
+
+def dataset_sheet(root: Path, count: int = 24) -> tuple[bytes, dict]:
+    """(a PNG of `count` frames spread evenly over a Cornell-format set, each with positive rectangles (up to
+    SHEET_RECTANGLES; the caption gives their number),
+    the framing figures over every image with a background): the object's bounding box (background
+    subtraction: median and quartiles in pixels, share of the frame) and the positives' openings and jaw
+    sizes in pixels, the figures docs/grasp.md compares with Cornell's."""
+    import cv2  # noqa: PLC0415
+
+    from dlrobo.errors import BadInputError  # noqa: PLC0415
+    from dlrobo_grasp import cornell  # noqa: PLC0415
+    from dlrobo_grasp.search import object_mask  # noqa: PLC0415
+
+    index = cornell.scan(root)
+    images = index.images
+    picks = {int(k) for k in np.linspace(0, len(images) - 1, min(count, len(images))).round()}
+    tiles, boxes, areas, openings, jaws, unreadable = [], [], [], [], [], 0
+    for k, image in enumerate(images):
+        bgr = cv2.imread(str(image.rgb))
+        if bgr is None:
+            unreadable += 1
+            continue
+        truths = cornell.read_rectangles(image.cpos).rectangles
+        openings += [t.opening for t in truths]
+        jaws += [t.jaw for t in truths]
+        if image.background is not None:
+            back = cv2.imread(str(image.background))
+            try:
+                found = object_mask(bgr, back)
+            except BadInputError:
+                found = None
+            if found is not None:
+                v, u = np.nonzero(found.mask)
+                boxes.append(max(np.ptp(u), np.ptp(v)) + 1)
+                areas.append(found.mask.mean())
+        if k in picks:  # at most SHEET_RECTANGLES of them drawn, spread over the list
+            for j in np.unique(np.linspace(0, len(truths) - 1, min(SHEET_RECTANGLES, len(truths))).round()):
+                _draw_plates(bgr, truths[int(j)])
+            tile = cv2.resize(bgr, (320, 240), interpolation=cv2.INTER_AREA)
+            cv2.putText(tile, f"pcd{image.number:04d} ({len(truths)} +)", (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5,
+                        (0, 0, 0), 1, cv2.LINE_AA)  # fmt: skip
+            tiles.append(tile)
+    if not tiles:
+        raise BadInputError(f"no readable colour image under {root}")
+    columns = 6
+    while len(tiles) % columns:
+        tiles.append(np.full_like(tiles[0], 255))
+    sheet = np.concatenate([np.concatenate(tiles[r : r + columns], axis=1) for r in range(0, len(tiles), columns)])
+
+    def quartiles(values) -> list[float] | None:
+        return [round(float(q), 1) for q in np.percentile(values, [25, 50, 75])] if len(values) else None
+
+    figures = {
+        "images": len(images),
+        "unreadable": unreadable,
+        "object_box_px_quartiles": quartiles(boxes),
+        "object_frame_share_median": round(float(np.median(areas)), 4) if areas else None,
+        "positive_opening_px_quartiles": quartiles(openings),
+        "positive_jaw_px_quartiles": quartiles(jaws),
+    }
+    from dlrobo.frames import encode_png  # noqa: PLC0415
+
+    return encode_png(sheet), figures
+
+
+def _draw_plates(bgr: np.ndarray, rect) -> None:
+    """A rectangle thin in green, its gripper plates (the edges across the opening axis p0 p1) in red."""
+    import cv2  # noqa: PLC0415
+
+    pts = rect.corners.astype(np.int32)
+    cv2.polylines(bgr, [pts], True, (0, 170, 0), 1)
+    cv2.line(bgr, tuple(pts[1]), tuple(pts[2]), (0, 0, 230), 2)
+    cv2.line(bgr, tuple(pts[3]), tuple(pts[0]), (0, 0, 230), 2)

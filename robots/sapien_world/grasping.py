@@ -106,12 +106,12 @@ class GraspWorld:
         objects placed around the origin); the default is the dataset's camera, about 0.6 m away."""
         self.render_scene = new_scene()
         table = self.render_scene.create_actor_builder()
-        table.add_box_visual(
-            sapien.Pose([0, 0, -0.02]),
-            [0.6, 0.6, 0.02],
-            sapien.render.RenderMaterial(base_color=[0.93, 0.93, 0.9, 1.0], roughness=0.8),
-        )
+        self._table_material = sapien.render.RenderMaterial(base_color=[0.93, 0.93, 0.9, 1.0], roughness=0.8)
+        table.add_box_visual(sapien.Pose([0, 0, -0.02]), [0.6, 0.6, 0.02], self._table_material)
         table.build_static(name="table")
+        self._light = next(c for e in self.render_scene.get_entities() for c in e.components
+                           if isinstance(c, sapien.render.RenderDirectionalLightComponent))  # fmt: skip
+        self._clutter: list = []
         pose = look_at(np.array(camera_eye, dtype=float), np.array(camera_target, dtype=float))
         self.camera = KinectCamera(self.render_scene, pose, name="kinect")
         self._meshes = tempfile.TemporaryDirectory(prefix="dlrobo-objects-")
@@ -125,18 +125,49 @@ class GraspWorld:
     def _mesh_file(self, spec: ObjectSpec) -> Path:
         return surface_file(spec, self._meshes.name)
 
+    def stage(self, seed: int, clutter: int = 0) -> None:
+        """The table and light of one image (the same for its background frame): a table top texture
+        (`textures.table_top`), the key light's direction and colour and the ambient level drawn from `seed`,
+        and `clutter` small objects of the procedural household set near the frame's edges (seen, never
+        touched: they stand 20-30 cm from the object, outside any grasp's reach)."""
+        from dlrobo_sapien.textures import table_top  # noqa: PLC0415
+
+        rng = np.random.default_rng([int(seed), 11])
+        top = table_top(rng)
+        self._table_material.base_color = [1.0, 1.0, 1.0, 1.0]
+        self._table_material.base_color_texture = sapien.render.RenderTexture2D(
+            np.ascontiguousarray(np.dstack([top, np.full(top.shape[:2], 255, np.uint8)])), "R8G8B8A8Unorm", srgb=False
+        )
+        azimuth, elevation = rng.uniform(0, 2 * np.pi), np.deg2rad(rng.uniform(35, 80))
+        direction = -np.array([np.cos(azimuth) * np.cos(elevation), np.sin(azimuth) * np.cos(elevation),
+                               np.sin(elevation)])  # fmt: skip
+        self._light.set_entity_pose(sapien.Pose(q=_direction_quat(direction)))
+        self._light.set_color(list(np.array([0.7, 0.7, 0.67]) * rng.uniform(0.85, 1.15) * rng.uniform(0.97, 1.03, 3)))
+        self.render_scene.set_ambient_light(list(np.full(3, rng.uniform(0.4, 0.55))))
+        for entity in self._clutter:
+            self.render_scene.remove_entity(entity)
+        self._clutter = []
+        if clutter:
+            from dlrobo_sapien.household import household, realise  # noqa: PLC0415
+
+            shelf = household(int(seed), procedural=19, random_meshes=0, real=False)
+            for k in range(clutter):
+                spec = realise(shelf[int(rng.integers(len(shelf)))])
+                angle = rng.uniform(0, 2 * np.pi)
+                at = np.array([np.cos(angle), np.sin(angle)]) * rng.uniform(0.2, 0.3)
+                b = self.render_scene.create_actor_builder()
+                pose = sapien.Pose([*at, 0.0], euler2quat(0, 0, rng.uniform(0, 2 * np.pi)))
+                b.add_visual_from_file(spec.meta["mesh"], pose, (1.0, 1.0, 1.0), object_material(spec, rng))
+                self._clutter.append(b.build_static(name=f"clutter{k}"))
+
     def render(self, spec: ObjectSpec | None, placement: Placement, rng: np.random.Generator):
-        """(rgb, depth with Kinect noise and dropouts, exact depth) with the object placed, or the bare table."""
+        """(rgb, depth with Kinect noise and dropouts, exact depth) with the object placed, or the bare table.
+        A textured object's look (hue, gloss, roughness) varies with `rng`."""
         entity = None
         if spec is not None:
             b = self.render_scene.create_actor_builder()
-            mat = sapien.render.RenderMaterial(
-                base_color=[*spec.color, 1.0],
-                roughness=0.15 if spec.surface == "glossy" else 0.7,
-                metallic=0.3 if spec.surface == "glossy" else 0.0,
-            )
             pose = sapien.Pose([placement.x, placement.y, 0.0], euler2quat(0, 0, placement.yaw))
-            b.add_visual_from_file(str(self._mesh_file(spec)), pose, (1.0, 1.0, 1.0), mat)
+            b.add_visual_from_file(str(self._mesh_file(spec)), pose, (1.0, 1.0, 1.0), object_material(spec, rng))
             entity = b.build_static(name="object")
         try:
             frame = self.camera.capture()
@@ -248,6 +279,50 @@ class GraspWorld:
             if give_up is not None and k % 10 == 9 and give_up(k):
                 return False
         return True
+
+
+_TEXTURES: dict[str, np.ndarray] = {}
+
+
+def object_material(spec: ObjectSpec, rng: np.random.Generator | None = None):
+    """The object's render material: its colour, or its texture (`meta["texture"]`); glossy surfaces shine.
+    With `rng`, a textured object's hue, saturation, gloss and roughness are drawn for this image."""
+    glossy = spec.surface == "glossy"
+    if "texture" not in spec.meta:
+        return sapien.render.RenderMaterial(base_color=[*spec.color, 1.0], roughness=0.15 if glossy else 0.7,
+                                            metallic=0.3 if glossy else 0.0)  # fmt: skip
+    import cv2  # noqa: PLC0415
+
+    from dlrobo_sapien.textures import vary  # noqa: PLC0415
+
+    path = spec.meta["texture"]
+    if path not in _TEXTURES:
+        _TEXTURES[path] = np.ascontiguousarray(cv2.imread(path, cv2.IMREAD_COLOR)[..., ::-1])
+    texture = _TEXTURES[path]
+    if rng is None:
+        roughness, metallic = (0.15, 0.3) if glossy else (0.7, 0.0)
+    else:
+        texture = vary(texture, rng)
+        roughness = rng.uniform(0.05, 0.25) if glossy else rng.uniform(0.45, 0.9)
+        metallic = rng.uniform(0.1, 0.4) if glossy else 0.0
+    if spec.surface == "dark":
+        texture = (texture * 0.3).astype(np.uint8)
+    rgba = np.ascontiguousarray(np.dstack([texture, np.full(texture.shape[:2], 255, np.uint8)]))
+    material = sapien.render.RenderMaterial(base_color=[1.0, 1.0, 1.0, 1.0], roughness=float(roughness),
+                                            metallic=float(metallic))  # fmt: skip
+    material.base_color_texture = sapien.render.RenderTexture2D(rgba, "R8G8B8A8Unorm", srgb=False)
+    return material
+
+
+def _direction_quat(direction: np.ndarray) -> np.ndarray:
+    """The quaternion turning SAPIEN's light axis (+x) onto `direction`."""
+    from transforms3d.quaternions import axangle2quat  # noqa: PLC0415
+
+    d = np.asarray(direction, float) / np.linalg.norm(direction)
+    axis = np.cross([1.0, 0.0, 0.0], d)
+    if np.linalg.norm(axis) < 1e-9:
+        return np.array([1.0, 0.0, 0.0, 0.0]) if d[0] > 0 else np.array([0.0, 0.0, 0.0, 1.0])
+    return axangle2quat(axis, np.arccos(np.clip(d[0], -1, 1)))
 
 
 def kinect_noise(depth: np.ndarray, on_object: np.ndarray, spec: ObjectSpec | None, rng, focal_px: float) -> np.ndarray:

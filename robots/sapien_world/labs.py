@@ -1,11 +1,13 @@
 """The simulator's data-generation rigs as backends: what the datasets are rendered and labelled with.
 
-`tabletop-lab`: the grasping dataset's rig (option `objects`: a directory of meshes instead of the library).
-A Kinect-like camera over a white table (table frame: the top
+`tabletop-lab`: the grasping dataset's rig. Option `object_set`: "household" (the default: real meshes
+and textured procedural objects, dlrobo_sapien.household) or "primitives" (the earlier library of
+flat-coloured primitives, dlrobo_sapien.objects.library); option `objects`: a directory of meshes instead.
+A Kinect-like camera over a table (table frame: the top
 at z = 0, objects placed around the origin), a floating parallel gripper that executes top-down
 GraspCommands as the labelling trials (dlrobo_sapien.grasping.GraspWorld: it opens to the command's
 opening, the rectangle's, closes fully, lifts 15 cm and holds 1 s), and its experimenter (LabExperimenter),
-who places objects of the procedural library, moves the camera, clears the table and knows the exact
+who places objects, stages the table and light, moves the camera, clears the table and knows the exact
 depth of the last frame (the camera gives Kinect-noisy depth).
 
 `outdoor-lab`: the obstacle dataset's camera. `reset(seed=..., obstacle_class=...)` stages the outdoor
@@ -28,6 +30,7 @@ from dlrobo.errors import BadInputError
 from dlrobo.types import GraspCommand, GraspOutcome, RGBDFrame
 
 DATASET_LIBRARY_SEED = 0  # the procedural library the datasets draw from (the robots' objects are seed 1)
+OBJECT_SETS = ("household", "primitives")
 
 
 class TabletopLab(Backend, RGBDCamera, Grasper):
@@ -48,10 +51,18 @@ class TabletopLab(Backend, RGBDCamera, Grasper):
 
     def _connect(self) -> None:
         from dlrobo_sapien.grasping import GraspWorld, Placement  # noqa: PLC0415
+        from dlrobo_sapien.household import household  # noqa: PLC0415
         from dlrobo_sapien.objects import library, load_mesh_objects  # noqa: PLC0415
 
-        shelf = self.options.get("objects")
-        self.objects = load_mesh_objects(shelf) if shelf else library(DATASET_LIBRARY_SEED)
+        shelf, chosen = self.options.get("objects"), self.options.get("object_set", "household")
+        if chosen not in OBJECT_SETS:
+            raise BadInputError(f"tabletop-lab: object_set must be one of {', '.join(OBJECT_SETS)}, got {chosen!r}")
+        if shelf:
+            self.objects = load_mesh_objects(shelf)
+        elif chosen == "primitives":
+            self.objects = library(DATASET_LIBRARY_SEED)
+        else:
+            self.objects = household(DATASET_LIBRARY_SEED)
         self.world = GraspWorld()
         self.placement = Placement(0.0, 0.0, 0.0)
 
@@ -93,15 +104,33 @@ class LabExperimenter:
     def __init__(self, lab: TabletopLab) -> None:
         self.lab = lab
 
+    def describe(self) -> dict[str, Any]:
+        """The object set: its name, objects by origin, the mesh packages' licences, notices of missing ones."""
+        from dlrobo_sapien.household import PACKAGES, real_meshes  # noqa: PLC0415
+
+        shelf, chosen = self.lab.options.get("objects"), self.lab.options.get("object_set", "household")
+        if shelf:
+            return {"name": f"meshes of {shelf}", "sources": {"directory": len(self.lab.objects)}, "notices": []}
+        if chosen == "primitives":
+            return {"name": "primitives", "sources": {"procedural primitives": len(self.lab.objects)}, "notices": []}
+        _, notices = real_meshes()
+        counts: dict[str, int] = {}
+        for o in self.lab.objects:
+            origin = o.meta["source"].package if "source" in o.meta else "procedural"
+            counts[origin] = counts.get(origin, 0) + 1
+        return {"name": "household", "sources": counts, "licences": {p: PACKAGES[p] for p in counts if p in PACKAGES},
+                "notices": notices}  # fmt: skip
+
     def catalogue(self) -> list[dict[str, Any]]:
         return [{"object_id": o.object_id, "category": o.category, "name": o.name} for o in self.lab.objects]
 
     def place(self, object_id: int, x: float, y: float, yaw: float, seed: int = 0) -> None:
         from dlrobo_sapien.grasping import Placement  # noqa: PLC0415
+        from dlrobo_sapien.household import realise  # noqa: PLC0415
 
         if not 0 <= int(object_id) < len(self.lab.objects):
             raise BadInputError(f"object_id must be in 0..{len(self.lab.objects) - 1}, got {object_id}")
-        self.lab.spec = self.lab.objects[int(object_id)]
+        self.lab.spec = realise(self.lab.objects[int(object_id)])
         self.lab.placement = Placement(float(x), float(y), float(yaw))
         self.lab.noise = np.random.default_rng([int(seed), 7])
 
@@ -113,6 +142,11 @@ class LabExperimenter:
     def look(self, eye, target=(0.0, 0.0, 0.0)) -> None:
         """Move the camera to `eye`, looking at `target` (table frame)."""
         self.lab.world.look(eye, target)
+
+    def stage(self, seed: int, clutter: int = 0) -> None:
+        """The table's texture and the light of the frames that follow, drawn from `seed`, and `clutter`
+        small objects near the frame's edges (GraspWorld.stage)."""
+        self.lab.world.stage(int(seed), int(clutter))
 
     def exact_depth(self) -> np.ndarray:
         """The noiseless depth of the last frame (the ground truth a real Kinect does not give)."""

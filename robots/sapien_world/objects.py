@@ -9,6 +9,7 @@ objects.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -185,6 +186,42 @@ def surface_file(spec: ObjectSpec, folder: str | Path) -> Path:
     return path
 
 
+# -- files: OBJ surfaces with texture coordinates, their materials' textures ----------------------------
+def _mtl_texture(obj: Path) -> Path | None:
+    """The diffuse map (map_Kd) of an OBJ's material library, if it names one that exists."""
+    try:
+        text = obj.read_text(errors="replace")
+    except OSError:
+        return None
+    lib = re.search(r"^mtllib\s+(.+)$", text, re.M)
+    if lib is None or not (obj.parent / lib.group(1).strip()).is_file():
+        return None
+    mtl = obj.parent / lib.group(1).strip()
+    found = re.search(r"^\s*map_Kd\s+(.+)$", mtl.read_text(errors="replace"), re.M)
+    if found is None:
+        return None
+    path = (mtl.parent / found.group(1).strip()).resolve()
+    return path if path.is_file() else None
+
+
+def write_obj(path: Path, mesh, uv: np.ndarray | None) -> None:
+    """An OBJ with smooth vertex normals and, with `uv` ((F, 3, 2) per corner or (V, 2) per vertex), texture
+    coordinates (v flipped: OBJ's origin is the image's bottom)."""
+    lines = [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in mesh.vertices]
+    lines += [f"vn {x:.5f} {y:.5f} {z:.5f}" for x, y, z in mesh.vertex_normals]
+    faces = mesh.faces + 1
+    if uv is None:
+        lines += [f"f {a}//{a} {b}//{b} {c}//{c}" for a, b, c in faces]
+    else:
+        per_vertex = uv.ndim == 2
+        coords = uv if per_vertex else uv.reshape(-1, 2)
+        lines += [f"vt {s:.5f} {t:.5f}" for s, t in coords]
+        for k, (a, b, c) in enumerate(faces):
+            ta, tb, tc = (a, b, c) if per_vertex else (3 * k + 1, 3 * k + 2, 3 * k + 3)
+            lines.append(f"f {a}/{ta}/{a} {b}/{tb}/{b} {c}/{tc}/{c}")
+    path.write_text("\n".join(lines) + "\n")
+
+
 # -- user objects: a directory of meshes ---------------------------------------------------------------
 MESH_SUFFIXES = (".obj", ".stl", ".ply", ".glb")
 MAX_HULLS = 16  # convex pieces of one object's collision shape at most
@@ -247,6 +284,7 @@ def load_mesh_objects(directory: str | Path, density: float = 400.0) -> list[Obj
     rests on z = 0, centred on its bounding box. A file that cannot be read or is degenerate is a
     BadInputError naming it, before anything else happens."""
     import hashlib  # noqa: PLC0415
+    import os  # noqa: PLC0415
 
     root = Path(directory)
     if not root.is_dir():
@@ -264,9 +302,15 @@ def load_mesh_objects(directory: str | Path, density: float = 400.0) -> list[Obj
         key = hashlib.sha256(path.read_bytes()).hexdigest()[:16]
         hulls = _hull_files(surface, key)
         visual = _cache_dir() / key / "surface.obj"
-        if not visual.exists():
-            surface.export(visual)
+        texture = _mtl_texture(path) if path.suffix.lower() == ".obj" else None
+        uv = getattr(surface.visual, "uv", None)
+        textured = texture is not None and uv is not None and len(uv) == len(surface.vertices)
+        if not visual.exists():  # with its texture coordinates when it has its own texture
+            scratch = visual.with_name(f".surface-{os.getpid()}.obj")
+            write_obj(scratch, surface, np.asarray(uv, float) if textured else None)
+            scratch.replace(visual)
         parts = tuple(Part("convex", (), (0.0, 0.0, 0.0), mesh_file=str(h)) for h in hulls)
+        meta = {"mesh": str(visual), "file": str(path), **({"texture": str(texture)} if textured else {})}
         out.append(ObjectSpec(k, "user", path.stem, parts, USER_COLOURS[k % len(USER_COLOURS)], "matte",
-                              density, meta={"mesh": str(visual), "file": str(path)}))  # fmt: skip
+                              density, meta=meta))  # fmt: skip
     return out
