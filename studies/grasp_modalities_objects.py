@@ -9,6 +9,7 @@ share that keeps its label (a recogniser cannot beat labels that flip under a sh
 would not notice).
 
     python studies/grasp_modalities_objects.py OUT.json DATA [DATA ...] [--iterations 100] [--replays 150]
+        [--folds-run 5]
 """
 
 from __future__ import annotations
@@ -28,12 +29,13 @@ from dlrobo_grasp.rectangles import GraspRectangle
 from dlrobo_grasp.training import load_cases
 
 
-def modalities(data: Path, iterations: int, folds: int = 5, seed: int = 0) -> dict[str, list[float]]:
+def modalities(data: Path, iterations: int, folds: int = 5, seed: int = 0, run: int = 5) -> dict[str, list[float]]:
+    """Each modality row's test accuracy on the first `run` of the `folds` image-wise folds."""
     index = cornell.scan(data)
     cases = load_cases(index)
     fold_of = _splits(index, folds, seed)["image"]
     out: dict[str, list[float]] = {}
-    for fold in range(folds):
+    for fold in range(min(run, folds)):
         test_images = [i for i, f in enumerate(fold_of) if f == fold]
         train_images = [i for i, f in enumerate(fold_of) if f != fold]
         rng = np.random.default_rng([seed, fold])
@@ -79,16 +81,18 @@ def main() -> None:
     parser.add_argument("data", type=Path, nargs="+")
     parser.add_argument("--iterations", type=int, default=100)
     parser.add_argument("--replays", type=int, default=150)
+    parser.add_argument("--folds-run", type=int, default=5, help="how many of the 5 image-wise folds to run")
     args = parser.parse_args()
     results = json.loads(args.out.read_text()) if args.out.exists() else {}
     for data in args.data:
         if str(data) in results:
             continue  # resumable: a dataset already measured is kept
         start = time.monotonic()
-        accuracy = modalities(data, args.iterations)
+        accuracy = modalities(data, args.iterations, run=args.folds_run)
         results[str(data)] = {
             "object_set": object_set_of(data),
             "images": len(cornell.scan(data).images),
+            "folds_run": f"{args.folds_run} of 5 image-wise",
             "modalities": {k: {"mean": float(np.mean(v)), "folds": v} for k, v in accuracy.items()},
             "ceiling": ceiling(data, args.replays),
             "seconds": round(time.monotonic() - start, 1),

@@ -3,7 +3,7 @@
 Image i is drawn from the seed sequence (seed, i): an object of the object set (its id is the object id of
 z.txt), placed on the table at a random position and yaw, seen by the Kinect-like camera (with its noise
 and missing returns), plus the bare table as background image. The object set is "household" by default
-(real meshes and textured procedural objects, framed as Cornell's frames are: the camera 0.5 m from the
+(real meshes and textured procedural objects, framed as Cornell's frames are: the camera 0.60 m from the
 table at 70 degrees, the table's texture and the light drawn per image; see docs/grasp.md) or "primitives"
 (the flat-coloured primitive library of dataset version 5 and its camera, 0.59 m at 62 degrees). Candidate
 rectangles come from the detection search space (background subtraction, PR2 gripper limits); MAX_TRIALS
@@ -43,7 +43,7 @@ VIEWPOINTS = ("fixed", "varied")
 MAX_TRIALS, MIN_NEGATIVES = 192, 12
 LAB = "tabletop-lab"  # the backend that renders and labels the dataset
 DATASET_CAMERA_EYE = (-0.28, 0.0, 0.52)  # the primitives' fixed viewpoint, table frame: 0.59 m away, 62 deg down
-CORNELL_CAMERA_EYE = (-0.171, 0.0, 0.470)  # the household set's: 0.50 m away, 70 deg down (docs/grasp.md)
+CORNELL_CAMERA_EYE = (-0.205, 0.0, 0.564)  # the household set's: 0.60 m away, 70 deg down (docs/grasp.md)
 OBJECT_SETS = ("household", "primitives")
 _STATE: dict = {}
 

@@ -33,7 +33,7 @@ import numpy as np
 
 from dlrobo_sapien.objects import CATEGORIES, ObjectSpec, Part, _cache_dir, _mtl_texture, write_obj
 
-VERSION = 2  # of the recipes below: a change of geometry or texture drawing makes new cache entries
+VERSION = 5  # of the recipes below: a change of geometry or texture drawing makes new cache entries
 PACKAGES = {  # distribution: (licence, where it says so)
     "robosuite": "MIT (robosuite's LICENSE; the wheel's metadata names none)",
     "pybullet": "zlib (the wheel's classifier: zlib/libpng License)",
@@ -43,9 +43,10 @@ ROBOSUITE_OBJECTS = {"bottle": "containers", "can": "containers", "milk": "conta
 PYBULLET_OBJECTS = {"duck_vhacd.urdf": ("duck", "toys"), "teddy_vhacd.urdf": ("teddy", "toys"),
                     "objects/mug.urdf": ("mug", "containers"), "lego/lego.urdf": ("lego brick", "toys"),
                     "jenga/jenga.urdf": ("jenga block", "toys")}  # fmt: skip
-RANDOM_MESHES = 100  # of pybullet's 1 000 random_urdfs, drawn by the set's seed
-PROCEDURAL = 180  # procedural objects in the set
-GRASP_WIDTH_M = (0.03, 0.065)  # a random_urdfs shape is scaled so its narrower side lies in this range
+RANDOM_MESHES = 50  # of pybullet's 1 000 random_urdfs, drawn by the set's seed
+PROCEDURAL = 228  # procedural objects in the set (12 of each template)
+RANDOM_SIZE_M = (0.12, 0.20)  # a random_urdfs shape is scaled so its longest side lies in this range ...
+GRASP_WIDTH_M = 0.07  # ... and then down, if its narrower side across the table is wider than this
 MAX_SIZE_M = 0.24  # a real mesh longer than this is scaled down to it (the table's 25 cm square)
 SURFACES = ("matte", "matte", "matte", "glossy", "dark")
 
@@ -223,11 +224,11 @@ def _vessel(rng, name: str) -> Shape:
     import trimesh  # noqa: PLC0415
 
     if name == "bowl":
-        r0, h, flare = _u(rng, 0.025, 0.035), _u(rng, 0.035, 0.055), _u(rng, 0.02, 0.03)
+        r0, h, flare = _u(rng, 0.04, 0.055), _u(rng, 0.045, 0.065), _u(rng, 0.025, 0.04)
     elif name == "jar":
-        r0, h, flare = _u(rng, 0.028, 0.04), _u(rng, 0.07, 0.12), 0.0
+        r0, h, flare = _u(rng, 0.03, 0.04), _u(rng, 0.07, 0.12), 0.0
     else:  # cup, mug
-        r0, h, flare = _u(rng, 0.025, 0.036), _u(rng, 0.07, 0.11), _u(rng, 0.0, 0.01) if name == "cup" else 0.0
+        r0, h, flare = _u(rng, 0.03, 0.04), _u(rng, 0.07, 0.11), _u(rng, 0.0, 0.01) if name == "cup" else 0.0
     t = 0.004
     profile = [(0.0, 0.0), (r0, 0.0), (r0 + flare, h), (r0 + flare - t, h), (r0 - t, t), (0.0, t)]
     pieces = [(_revolved(profile), "cylinder")]
@@ -250,14 +251,23 @@ def _vessel(rng, name: str) -> Shape:
 def _solid(rng, name: str) -> Shape:
     """Bottles, cans and tapered cylinders: solid bodies of revolution."""
     if name == "bottle":
-        r, h, neck = _u(rng, 0.022, 0.035), _u(rng, 0.10, 0.17), _u(rng, 0.008, 0.013)
+        lying = rng.random() < 0.5  # as a bottle or a can often is on a table; standing ones under 16 cm
+        r, h, neck = _u(rng, 0.025, 0.035), _u(rng, 0.16, 0.26) if lying else _u(rng, 0.12, 0.16), _u(rng, 0.008, 0.013)
         shoulder = h * _u(rng, 0.6, 0.75)
         outer = [(0.0, 0.0), (r, 0.0), (r, shoulder), (neck, shoulder + 0.025), (neck, h), (0.0, h)]
     else:  # can, standing
+        lying = rng.random() < 0.5
         r, h = _u(rng, 0.025, 0.037), _u(rng, 0.06, 0.13)
         outer = [(0.0, 0.0), (r * 0.92, 0.0), (r, 0.006), (r, h - 0.006), (r * 0.92, h), (0.0, h)]
     hulls = _solid_hulls(outer[1:-1])
-    return Shape([(_revolved(outer), "cylinder")], hulls, str(rng.choice(["label", "label", "stripes", "plain"])))
+    mesh = _revolved(outer)
+    if lying:
+        import trimesh  # noqa: PLC0415
+
+        turn = trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0])
+        mesh.apply_transform(turn)
+        hulls = [h @ turn[:3, :3].T for h in hulls]
+    return Shape([(mesh, "cylinder")], hulls, str(rng.choice(["label", "label", "stripes", "plain"])))
 
 
 def _prism(polygon, z0: float, z1: float):
@@ -286,27 +296,27 @@ def _tool(rng, name: str) -> Shape:
     """Handles with shaped heads, all lying on the table along x."""
     import trimesh  # noqa: PLC0415
 
-    length, r = _u(rng, 0.09, 0.14), _u(rng, 0.008, 0.014)
+    length, r = _u(rng, 0.12, 0.18), _u(rng, 0.008, 0.014)
     handle, hulls = _handle(rng, length, r)
     pieces = [(handle, "box")]
     x = length
     if name == "spatula":  # a flat blade with rounded corners
-        w, d = _u(rng, 0.025, 0.04), _u(rng, 0.05, 0.08)
+        w, d = _u(rng, 0.04, 0.06), _u(rng, 0.07, 0.10)
         a = np.linspace(-np.pi / 2, np.pi / 2, 9)
         poly = [(x, -w * 0.4), (x + d - w / 2, -w)] + [(x + d - w / 2 + w / 2 * np.cos(t), w * np.sin(t)) for t in a]
         poly += [(x, w * 0.4)]
         mesh, pts = _prism(poly, 0.0, 0.004)
     elif name == "knife":  # a flat blade tapering to its point
-        d, w = _u(rng, 0.07, 0.11), _u(rng, 0.015, 0.025)
+        d, w = _u(rng, 0.10, 0.15), _u(rng, 0.015, 0.028)
         mesh, pts = _prism([(x, -w / 2), (x + 0.8 * d, -w / 2), (x + d, 0.15 * w), (x, w / 2)], 0.0, 0.002)
     elif name == "spoon":  # a shallow elliptical bowl
-        rr = _u(rng, 0.015, 0.024)
+        rr = _u(rng, 0.02, 0.03)
         mesh = trimesh.creation.icosphere(subdivisions=3, radius=1.0)
         mesh.apply_scale([rr * 1.4, rr, rr * 0.35])
         mesh.apply_translation([x + rr * 1.3, 0.0, rr * 0.35])
         pts = mesh.vertices.copy()
     elif name == "screwdriver":  # a thin shaft and tip
-        sl = _u(rng, 0.05, 0.10)
+        sl = _u(rng, 0.06, 0.12)
         mesh = trimesh.creation.cylinder(radius=0.003, height=sl, sections=12)
         mesh.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0]))
         mesh.apply_translation([x + sl / 2, 0.0, r])
@@ -337,29 +347,29 @@ def _boxy(rng, name: str) -> Shape:
     import trimesh  # noqa: PLC0415
 
     if name == "tape":
-        r, w = _u(rng, 0.03, 0.045), _u(rng, 0.015, 0.03)
+        r, w = _u(rng, 0.04, 0.06), _u(rng, 0.015, 0.03)
         ring = trimesh.creation.annulus(r_min=r - 0.012, r_max=r, height=w, sections=40)
         ring.apply_translation([0.0, 0.0, w / 2])
         return Shape([(ring, "cylinder")], _wall_hulls(r, 0.012, 0.0, w, sectors=12), "stripes")
     if name == "sunglasses":
-        w = _u(rng, 0.025, 0.032)
+        w = _u(rng, 0.03, 0.037)
         pieces, hulls = [], []
-        for cx in (w + 0.006, -w - 0.006):
-            lens = trimesh.creation.cylinder(radius=w * 0.8, height=0.006, sections=24)
+        for cx in (w + 0.006, -w - 0.006):  # folded: the temples under the lenses make them 1.2 cm thick
+            lens = trimesh.creation.cylinder(radius=w * 0.8, height=0.012, sections=24)
             lens.apply_scale([1.0, 0.75, 1.0])
-            lens.apply_translation([cx, 0.0, 0.003])
+            lens.apply_translation([cx, 0.0, 0.006])
             pieces.append((lens, "box"))
             hulls.append(lens.vertices.copy())
-        bridge = trimesh.creation.box(extents=[0.016, 0.005, 0.005])
-        bridge.apply_translation([0.0, 0.01, 0.006])
+        bridge = trimesh.creation.box(extents=[0.016, 0.005, 0.008])
+        bridge.apply_translation([0.0, 0.01, 0.008])
         pieces.append((bridge, "box"))
         hulls.append(bridge.vertices.copy())
         return Shape(pieces, hulls, "plain" if rng.random() < 0.3 else "noise")
     if name == "remote":
-        ext = [_u(rng, 0.12, 0.18), _u(rng, 0.04, 0.055), _u(rng, 0.015, 0.025)]
+        ext = [_u(rng, 0.15, 0.21), _u(rng, 0.04, 0.055), _u(rng, 0.015, 0.025)]
         kind = "marks"
     else:  # a box: tea, crackers, a phone's
-        ext = [_u(rng, 0.06, 0.16), _u(rng, 0.035, 0.065), _u(rng, 0.03, 0.10)]
+        ext = [_u(rng, 0.12, 0.24), _u(rng, 0.035, 0.065), _u(rng, 0.03, 0.10)]
         kind = str(rng.choice(["label", "label", "stripes", "plain", "marks"]))
     mesh = trimesh.creation.box(extents=ext)
     mesh.apply_translation([0.0, 0.0, ext[2] / 2])
@@ -370,18 +380,18 @@ def _toy(rng, name: str) -> Shape:
     import trimesh  # noqa: PLC0415
 
     if name == "ball":
-        r = _u(rng, 0.025, 0.04)
+        r = _u(rng, 0.03, 0.038)
         mesh = trimesh.creation.icosphere(subdivisions=3, radius=r)
         mesh.apply_translation([0.0, 0.0, r])
         return Shape([(mesh, "cylinder")], [mesh.vertices.copy()], str(rng.choice(["stripes", "marks", "noise"])))
     if name == "block":
-        s = _u(rng, 0.02, 0.035)
-        ext = [s * 2, s * _u(rng, 2.0, 4.0), s * 2]
+        s = _u(rng, 0.015, 0.03)
+        ext = [s * 2, s * _u(rng, 3.0, 6.0), s * 2]
         mesh = trimesh.creation.box(extents=ext)
         mesh.apply_translation([0.0, 0.0, ext[2] / 2])
         return Shape([(mesh, "box")], [mesh.vertices.copy()], str(rng.choice(["wood", "marks", "plain"])))
     # "figure": a body and a head, as a rubber duck or a doll
-    r = _u(rng, 0.025, 0.035)
+    r = _u(rng, 0.03, 0.045)
     body = trimesh.creation.icosphere(subdivisions=3, radius=r)
     body.apply_scale([1.3, 1.0, 0.9])
     body.apply_translation([0.0, 0.0, r * 0.9])
@@ -483,14 +493,19 @@ def _real(spec: ObjectSpec, rng) -> tuple[object, np.ndarray | None, list[np.nda
         hulls = [visual.convex_hull.vertices]
     size = np.ptp(np.concatenate(hulls), axis=0)
     factor = 1.0
-    if src.name.startswith("random shape"):  # a grasp width drawn for it, its proportions kept
-        factor = _u(rng, *GRASP_WIDTH_M) / max(float(np.sort(size)[1]), 1e-6)
+    if src.name.startswith("random shape"):  # a size drawn for it, its proportions kept
+        factor = _u(rng, *RANDOM_SIZE_M) / max(float(size.max()), 1e-6)
     factor = min(factor, MAX_SIZE_M / max(float(size.max()), 1e-6))
     hulls = [h * factor for h in hulls]
     visual.apply_scale(factor)
     pose = _rest(hulls, keep_upright=False)
     visual.apply_transform(pose)
     hulls = [trimesh.transform_points(h, pose) for h in hulls]
+    across = float(np.ptp(np.concatenate(hulls)[:, :2], axis=0).min())
+    if src.name.startswith("random shape") and across > GRASP_WIDTH_M:  # about the origin: it stays centred
+        shrink = GRASP_WIDTH_M / across
+        hulls = [h * shrink for h in hulls]
+        visual.apply_scale(shrink)
     if src.texture is not None:
         texture = cv2.imread(str(src.texture), cv2.IMREAD_COLOR)
         texture = None if texture is None else np.ascontiguousarray(texture[..., ::-1])
