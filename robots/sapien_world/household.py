@@ -33,7 +33,7 @@ import numpy as np
 
 from dlrobo_sapien.objects import CATEGORIES, ObjectSpec, Part, _cache_dir, _mtl_texture, write_obj
 
-VERSION = 5  # of the recipes below: a change of geometry or texture drawing makes new cache entries
+VERSION = 6  # of the recipes below: a change of geometry or texture drawing makes new cache entries
 PACKAGES = {  # distribution: (licence, where it says so)
     "robosuite": "MIT (robosuite's LICENSE; the wheel's metadata names none)",
     "pybullet": "zlib (the wheel's classifier: zlib/libpng License)",

@@ -122,11 +122,11 @@ def _text_marks(img: np.ndarray, rng: np.random.Generator, box: tuple[int, int, 
 
 def object_texture(kind: str, rng: np.random.Generator, size: int = 256) -> np.ndarray:
     """An object's base-colour map (size x size x 3, uint8 RGB) of one of OBJECT_TEXTURES: a printed label
-    band with text-like marks, stripes, wood grain, mottled noise, marks on a plain ground, or plain (white
-    and pale objects: the hard cases of sec. 2.8 kept on purpose)."""
+    band with text-like marks, stripes, wood grain, mottled noise, marks on a plain ground, or plain (half of
+    them white or pale: the hard cases of sec. 2.8, kept on purpose)."""
     if kind not in OBJECT_TEXTURES:
         raise ValueError(f"unknown object texture {kind!r}")
-    ground = _colour(rng, light=kind == "plain" or rng.random() < 0.25)
+    ground = _colour(rng, light=kind == "plain" and rng.random() < 0.5)  # one object in ten or so is pale
     img = _tint(ground, value_noise(size, size, rng, scales=(4, 32)), 0.04 if kind == "plain" else 0.08)
     if kind == "label":  # a band round the middle, a second colour, lettering
         top, bottom = int(size * rng.uniform(0.2, 0.4)), int(size * rng.uniform(0.6, 0.85))
