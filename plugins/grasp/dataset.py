@@ -263,12 +263,9 @@ def generate(
         raise BadInputError(f"object set must be one of {', '.join(OBJECT_SETS)}, got {object_set!r}")
     if not 0 <= clutter <= 6 or (clutter and object_set != "household"):
         raise BadInputError(f"clutter must be 0-6 objects, with the household set only (got {clutter})")
-    shelf = None
-    if objects is not None:
-        shelf = str(Path(objects).resolve())
-        lab(objects=shelf)  # every mesh read and decomposed (cached) before any image: a bad one is an error now
+    shelf = None if objects is None else str(Path(objects).resolve())
     recipe = Recipe(seed, viewpoints, object_set, shelf, clutter)
-    described = describe(recipe)
+    described = describe(recipe)  # opens the rig: every mesh read and decomposed (cached) before any image
     out = output_directory(out, FORMAT)
     total = PRESETS[preset]
     head = {"seed": seed, "objects": shelf, "object_set": object_set, "clutter": clutter}

@@ -400,8 +400,8 @@ SHEET_RECTANGLES = 16
 
 def dataset_sheet(root: Path, count: int = 24) -> tuple[bytes, dict]:
     """(a PNG of `count` frames spread evenly over a Cornell-format set, each with positive rectangles (up to
-    SHEET_RECTANGLES; the caption gives their number),
-    the framing figures over every image with a background): the object's bounding box (background
+    SHEET_RECTANGLES; the caption gives their number), the framing figures over every image with a
+    background): the object's bounding box (background
     subtraction: median and quartiles in pixels, share of the frame) and the positives' openings and jaw
     sizes in pixels, the figures docs/grasp.md compares with Cornell's."""
     import cv2  # noqa: PLC0415

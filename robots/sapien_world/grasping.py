@@ -150,7 +150,7 @@ class GraspWorld:
         if clutter:
             from dlrobo_sapien.household import household, realise  # noqa: PLC0415
 
-            shelf = household(int(seed), procedural=19, random_meshes=0, real=False)
+            shelf = household(int(seed), procedural=19, real=False)
             for k in range(clutter):
                 spec = realise(shelf[int(rng.integers(len(shelf)))])
                 angle = rng.uniform(0, 2 * np.pi)

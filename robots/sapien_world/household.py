@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dlrobo_sapien.objects import CATEGORIES, ObjectSpec, Part, _cache_dir, _mtl_texture, write_obj
+from dlrobo_sapien.objects import CATEGORIES, ObjectSpec, Part, _cache_dir, mtl_texture, write_obj
 
 VERSION = 6  # of the recipes below: a change of geometry or texture drawing makes new cache entries
 PACKAGES = {  # distribution: (licence, where it says so)
@@ -90,7 +90,7 @@ def _urdf_source(urdf: Path, name: str, category: str) -> Source | None:
     vis = urdf.parent / visual.get("filename")
     col = urdf.parent / collision.get("filename") if collision is not None else None
     return Source("pybullet", name, category, vis, col if col is not None and col.is_file() else None,
-                  _scale(visual.get("scale")), _mtl_texture(vis))  # fmt: skip
+                  _scale(visual.get("scale")), mtl_texture(vis))  # fmt: skip
 
 
 def real_meshes(random_meshes: int = RANDOM_MESHES, seed: int = 0) -> tuple[list[Source], list[str]]:
@@ -108,7 +108,7 @@ def real_meshes(random_meshes: int = RANDOM_MESHES, seed: int = 0) -> tuple[list
                 mesh = None
             if obj.is_file() and mesh is not None:
                 sources.append(Source("robosuite", name, category, obj, None, _scale(mesh.get("scale")),
-                                      _mtl_texture(obj)))  # fmt: skip
+                                      mtl_texture(obj)))  # fmt: skip
     data = _package_root("pybullet", "pybullet_data")
     if data is None:
         notices.append("pybullet is not installed: pybullet_data's meshes are left out of the object set")
@@ -448,24 +448,14 @@ def _rest(hulls: list[np.ndarray], keep_upright: bool) -> np.ndarray:
 def _touching(pieces: list) -> list:
     """The largest group (by hull volume) of pieces whose bounding boxes touch within 1 mm: some of
     pybullet's random shapes hold pieces that float apart from the rest, which no rigid object does."""
-    n = len(pieces)
-    group = list(range(n))
+    from scipy.sparse.csgraph import connected_components  # noqa: PLC0415
 
-    def root(k: int) -> int:
-        while group[k] != k:
-            k = group[k]
-        return k
-
-    for a in range(n):
-        for b in range(a + 1, n):
-            (la, ha), (lb, hb) = pieces[a].bounds, pieces[b].bounds
-            if np.all(la <= hb + 1e-3) and np.all(lb <= ha + 1e-3):
-                group[root(a)] = root(b)
-    volume: dict[int, float] = {}
-    for k, piece in enumerate(pieces):
-        volume[root(k)] = volume.get(root(k), 0.0) + float(piece.convex_hull.volume)
-    best = max(volume, key=volume.get)
-    return [piece for k, piece in enumerate(pieces) if root(k) == best]
+    low = np.array([p.bounds[0] for p in pieces])
+    high = np.array([p.bounds[1] for p in pieces])
+    touch = np.all((low[:, None] <= high[None] + 1e-3) & (low[None] <= high[:, None] + 1e-3), axis=2)
+    _, group = connected_components(touch, directed=False)
+    volume = np.bincount(group, weights=[float(p.convex_hull.volume) for p in pieces])
+    return [p for p, g in zip(pieces, group, strict=True) if g == int(np.argmax(volume))]
 
 
 def _real(spec: ObjectSpec, rng) -> tuple[object, np.ndarray | None, list[np.ndarray], np.ndarray]:
@@ -506,11 +496,9 @@ def _real(spec: ObjectSpec, rng) -> tuple[object, np.ndarray | None, list[np.nda
         shrink = GRASP_WIDTH_M / across
         hulls = [h * shrink for h in hulls]
         visual.apply_scale(shrink)
-    if src.texture is not None:
-        texture = cv2.imread(str(src.texture), cv2.IMREAD_COLOR)
-        texture = None if texture is None else np.ascontiguousarray(texture[..., ::-1])
-    else:
-        texture = None
+    texture = None if src.texture is None else cv2.imread(str(src.texture), cv2.IMREAD_COLOR)
+    if texture is not None:
+        texture = np.ascontiguousarray(texture[..., ::-1])
     if texture is None or uv is None:
         texture, uv = object_texture(str(rng.choice(["noise", "marks", "stripes", "plain", "wood"])), rng), None
     elif max(texture.shape[:2]) > 512:

@@ -55,6 +55,7 @@ class TabletopLab(Backend, RGBDCamera, Grasper):
         from dlrobo_sapien.objects import library, load_mesh_objects  # noqa: PLC0415
 
         shelf, chosen = self.options.get("objects"), self.options.get("object_set", "household")
+        self.notices: list[str] = []  # the household set's missing packages
         if chosen not in OBJECT_SETS:
             raise BadInputError(f"tabletop-lab: object_set must be one of {', '.join(OBJECT_SETS)}, got {chosen!r}")
         if shelf:
@@ -62,7 +63,7 @@ class TabletopLab(Backend, RGBDCamera, Grasper):
         elif chosen == "primitives":
             self.objects = library(DATASET_LIBRARY_SEED)
         else:
-            self.objects = household(DATASET_LIBRARY_SEED)
+            self.objects = household(DATASET_LIBRARY_SEED, notify=self.notices.append)
         self.world = GraspWorld()
         self.placement = Placement(0.0, 0.0, 0.0)
 
@@ -106,20 +107,19 @@ class LabExperimenter:
 
     def describe(self) -> dict[str, Any]:
         """The object set: its name, objects by origin, the mesh packages' licences, notices of missing ones."""
-        from dlrobo_sapien.household import PACKAGES, real_meshes  # noqa: PLC0415
+        from dlrobo_sapien.household import PACKAGES  # noqa: PLC0415
 
         shelf, chosen = self.lab.options.get("objects"), self.lab.options.get("object_set", "household")
         if shelf:
             return {"name": f"meshes of {shelf}", "sources": {"directory": len(self.lab.objects)}, "notices": []}
         if chosen == "primitives":
             return {"name": "primitives", "sources": {"procedural primitives": len(self.lab.objects)}, "notices": []}
-        _, notices = real_meshes()
         counts: dict[str, int] = {}
         for o in self.lab.objects:
             origin = o.meta["source"].package if "source" in o.meta else "procedural"
             counts[origin] = counts.get(origin, 0) + 1
         return {"name": "household", "sources": counts, "licences": {p: PACKAGES[p] for p in counts if p in PACKAGES},
-                "notices": notices}  # fmt: skip
+                "notices": list(self.lab.notices)}  # fmt: skip
 
     def catalogue(self) -> list[dict[str, Any]]:
         return [{"object_id": o.object_id, "category": o.category, "name": o.name} for o in self.lab.objects]

@@ -187,7 +187,7 @@ def surface_file(spec: ObjectSpec, folder: str | Path) -> Path:
 
 
 # -- files: OBJ surfaces with texture coordinates, their materials' textures ----------------------------
-def _mtl_texture(obj: Path) -> Path | None:
+def mtl_texture(obj: Path) -> Path | None:
     """The diffuse map (map_Kd) of an OBJ's material library, if it names one that exists."""
     try:
         text = obj.read_text(errors="replace")
@@ -206,7 +206,7 @@ def _mtl_texture(obj: Path) -> Path | None:
 
 def write_obj(path: Path, mesh, uv: np.ndarray | None) -> None:
     """An OBJ with smooth vertex normals and, with `uv` ((F, 3, 2) per corner or (V, 2) per vertex), texture
-    coordinates (v flipped: OBJ's origin is the image's bottom)."""
+    coordinates as given (OBJ's v runs up from the image's bottom row)."""
     lines = [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in mesh.vertices]
     lines += [f"vn {x:.5f} {y:.5f} {z:.5f}" for x, y, z in mesh.vertex_normals]
     faces = mesh.faces + 1
@@ -302,7 +302,7 @@ def load_mesh_objects(directory: str | Path, density: float = 400.0) -> list[Obj
         key = hashlib.sha256(path.read_bytes()).hexdigest()[:16]
         hulls = _hull_files(surface, key)
         visual = _cache_dir() / key / "surface.obj"
-        texture = _mtl_texture(path) if path.suffix.lower() == ".obj" else None
+        texture = mtl_texture(path) if path.suffix.lower() == ".obj" else None
         uv = getattr(surface.visual, "uv", None)
         textured = texture is not None and uv is not None and len(uv) == len(surface.vertices)
         if not visual.exists():  # with its texture coordinates when it has its own texture
