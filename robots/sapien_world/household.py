@@ -33,7 +33,7 @@ import numpy as np
 
 from dlrobo_sapien.objects import CATEGORIES, ObjectSpec, Part, _cache_dir, mtl_texture, write_obj
 
-VERSION = 6  # of the recipes below: a change of geometry or texture drawing makes new cache entries
+VERSION = 7  # of the recipes below: a change of geometry or texture drawing makes new cache entries
 PACKAGES = {  # distribution: (licence, where it says so)
     "robosuite": "MIT (robosuite's LICENSE; the wheel's metadata names none)",
     "pybullet": "zlib (the wheel's classifier: zlib/libpng License)",
@@ -43,11 +43,12 @@ ROBOSUITE_OBJECTS = {"bottle": "containers", "can": "containers", "milk": "conta
 PYBULLET_OBJECTS = {"duck_vhacd.urdf": ("duck", "toys"), "teddy_vhacd.urdf": ("teddy", "toys"),
                     "objects/mug.urdf": ("mug", "containers"), "lego/lego.urdf": ("lego brick", "toys"),
                     "jenga/jenga.urdf": ("jenga block", "toys")}  # fmt: skip
-RANDOM_MESHES = 50  # of pybullet's 1 000 random_urdfs, drawn by the set's seed
-PROCEDURAL = 228  # procedural objects in the set (12 of each template)
-RANDOM_SIZE_M = (0.12, 0.20)  # a random_urdfs shape is scaled so its longest side lies in this range ...
+RANDOM_MESHES = 50  # of pybullet's 1 000 random_urdfs, drawn by the set's seed from the elongated ones:
+MIN_ELONGATION = 1.5  # longest over middle side (about one in six; most of them are blobs under 7 cm across)
+PROCEDURAL = 228  # procedural objects in the set, templates drawn in proportion to COPIES
+RANDOM_SIZE_M = (0.16, 0.26)  # a random_urdfs shape is scaled so its longest side lies in this range ...
 GRASP_WIDTH_M = 0.07  # ... and then down, if its narrower side across the table is wider than this
-MAX_SIZE_M = 0.24  # a real mesh longer than this is scaled down to it (the table's 25 cm square)
+MAX_SIZE_M = 0.30  # a real mesh longer than this is scaled down to it
 SURFACES = ("matte", "matte", "matte", "glossy", "dark")
 
 
@@ -93,6 +94,20 @@ def _urdf_source(urdf: Path, name: str, category: str) -> Source | None:
                   _scale(visual.get("scale")), mtl_texture(vis))  # fmt: skip
 
 
+def _elongation(obj: Path) -> float:
+    """Longest over middle side of an OBJ's axis-aligned box (vertex lines only: cheap); 0 if unreadable."""
+    try:
+        rows = [line.split()[1:4] for line in obj.read_text(errors="replace").splitlines() if line.startswith("v ")]
+        v = np.array(rows, float)
+    except (OSError, ValueError):
+        return 0.0
+    v = v[np.isfinite(v).all(axis=1)] if v.ndim == 2 and v.shape[1] == 3 else v[:0]
+    if len(v) < 4:
+        return 0.0
+    side = np.sort(np.ptp(v, axis=0))
+    return float(side[2] / max(side[1], 1e-9))
+
+
 def real_meshes(random_meshes: int = RANDOM_MESHES, seed: int = 0) -> tuple[list[Source], list[str]]:
     """(the real meshes of the installed packages, a one-line notice for each package that is missing)."""
     sources, notices = [], []
@@ -118,11 +133,14 @@ def real_meshes(random_meshes: int = RANDOM_MESHES, seed: int = 0) -> tuple[list
             if found is not None:
                 sources.append(found)
         shapes = sorted(p for p in (data / "random_urdfs").glob("*/*.urdf"))
-        pick = np.random.default_rng([seed, 35]).permutation(len(shapes))[: min(random_meshes, len(shapes))]
-        for k in sorted(pick):
+        picked = []
+        for k in np.random.default_rng([seed, 35]).permutation(len(shapes)):
+            if len(picked) >= random_meshes:
+                break
             found = _urdf_source(shapes[k], f"random shape {shapes[k].stem}", "others")
-            if found is not None:
-                sources.append(found)
+            if found is not None and _elongation(found.visual) >= MIN_ELONGATION:
+                picked.append((k, found))
+        sources += [found for _, found in sorted(picked, key=lambda t: t[0])]
     return sources, notices
 
 
@@ -141,7 +159,7 @@ def household(seed: int = 0, procedural: int = PROCEDURAL, random_meshes: int = 
         surface = "matte" if src.texture is not None else str(rng.choice(SURFACES))
         out.append(ObjectSpec(len(out), src.category, src.name, (), (0.8, 0.8, 0.8), surface,
                               meta={"source": src, "seed": int(rng.integers(2**31))}))  # fmt: skip
-    names = [(c, n) for c in CATEGORIES for n in TEMPLATES[c]]
+    names = _template_order()
     for k in range(procedural):
         category, name = names[k % len(names)]
         out.append(ObjectSpec(len(out), category, name, (), (0.8, 0.8, 0.8), str(rng.choice(SURFACES)),
@@ -252,7 +270,7 @@ def _solid(rng, name: str) -> Shape:
     """Bottles, cans and tapered cylinders: solid bodies of revolution."""
     if name == "bottle":
         lying = rng.random() < 0.5  # as a bottle or a can often is on a table; standing ones under 16 cm
-        r, h, neck = _u(rng, 0.025, 0.035), _u(rng, 0.16, 0.26) if lying else _u(rng, 0.12, 0.16), _u(rng, 0.008, 0.013)
+        r, h, neck = _u(rng, 0.025, 0.035), _u(rng, 0.18, 0.28) if lying else _u(rng, 0.12, 0.16), _u(rng, 0.008, 0.013)
         shoulder = h * _u(rng, 0.6, 0.75)
         outer = [(0.0, 0.0), (r, 0.0), (r, shoulder), (neck, shoulder + 0.025), (neck, h), (0.0, h)]
     else:  # can, standing
@@ -366,10 +384,10 @@ def _boxy(rng, name: str) -> Shape:
         hulls.append(bridge.vertices.copy())
         return Shape(pieces, hulls, "plain" if rng.random() < 0.3 else "noise")
     if name == "remote":
-        ext = [_u(rng, 0.15, 0.21), _u(rng, 0.04, 0.055), _u(rng, 0.015, 0.025)]
+        ext = [_u(rng, 0.17, 0.23), _u(rng, 0.04, 0.055), _u(rng, 0.015, 0.025)]
         kind = "marks"
     else:  # a box: tea, crackers, a phone's
-        ext = [_u(rng, 0.12, 0.24), _u(rng, 0.035, 0.065), _u(rng, 0.03, 0.10)]
+        ext = [_u(rng, 0.14, 0.26), _u(rng, 0.035, 0.065), _u(rng, 0.03, 0.10)]
         kind = str(rng.choice(["label", "label", "stripes", "plain", "marks"]))
     mesh = trimesh.creation.box(extents=ext)
     mesh.apply_translation([0.0, 0.0, ext[2] / 2])
@@ -408,6 +426,20 @@ TEMPLATES = {
     "toys": ("ball", "block", "figure"),
     "others": ("remote", "tape", "sunglasses"),
 }
+# Copies of each template in 228: long things (tools, lying bottles, boxes, remotes) more often than compact
+# ones (balls, figures, tape), as on Cornell's table, whose objects span 150-250 px of the frame.
+COPIES = {"spatula": 16, "spoon": 16, "knife": 16, "screwdriver": 16, "wrench": 16, "marker": 16, "bottle": 20,
+          "box": 20, "remote": 14, "cup": 8, "mug": 10, "bowl": 8, "jar": 8, "can": 10, "ball": 4, "block": 10,
+          "figure": 4, "tape": 6, "sunglasses": 10}  # fmt: skip
+
+
+def _template_order() -> list[tuple[str, str]]:
+    """(category, template) of COPIES, interleaved so that any first k hold each template in proportion."""
+    names = [(c, n) for c in CATEGORIES for n in TEMPLATES[c]]
+    slots = [((i + 0.5) / COPIES[n], j) for j, (_, n) in enumerate(names) for i in range(COPIES[n])]
+    return [names[j] for _, j in sorted(slots)]
+
+
 _BUILDERS = {"cup": _vessel, "mug": _vessel, "bowl": _vessel, "jar": _vessel, "bottle": _solid, "can": _solid,
              "box": _boxy, "remote": _boxy, "tape": _boxy, "sunglasses": _boxy, "ball": _toy, "block": _toy,
              "figure": _toy, "spatula": _tool, "spoon": _tool, "knife": _tool, "screwdriver": _tool,
