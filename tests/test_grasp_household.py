@@ -141,6 +141,11 @@ def test_the_object_set_is_recorded_and_checked(tmp_path):
     legacy.mkdir()
     (legacy / "manifest.json").write_text('{"format": "dlrobo-grasp-dataset", "version": 5, "seed": 2}')
     assert gd.object_set_of(legacy) == "primitives" and gd.Recipe.of({"version": 5}).staged is False
+    assert gd.TrialJudge.for_data(legacy).recipe.object_set == "primitives"
+    (legacy / "manifest.json").write_text('{"format": "dlrobo-grasp-dataset", "version": 6, "seed": 2}')
+    assert gd.TrialJudge.for_data(legacy) is None  # household objects of an earlier recipe: not rebuilt
+    (legacy / "manifest.json").write_text(f'{{"format": "dlrobo-grasp-dataset", "version": {gd.VERSION}}}')
+    assert gd.TrialJudge.for_data(legacy).recipe.object_set == "household"
 
 
 def test_the_sheet_draws_frames_with_their_positives_and_prints_the_framing(tmp_path):

@@ -36,8 +36,9 @@ from dlrobo_grasp import cornell
 from dlrobo_grasp.rectangles import GraspRectangle
 from dlrobo_grasp.robot import top_down_grasp
 
-FORMAT, VERSION = "dlrobo-grasp-dataset", 6  # 4: spread trials, every success kept; 5: rendered by the lab backend;
-# 6: object sets (household by default) with their framing
+FORMAT, VERSION = "dlrobo-grasp-dataset", 7  # 4: spread trials, every success kept; 5: rendered by the lab backend;
+# 6: object sets (household by default) with their framing; 7: household objects sized as Cornell's
+REPLAYABLE = {"household": 7}  # the oldest dataset version of an object set whose scenes this code rebuilds
 PRESETS = {"cornell": 1000, "medium": 500, "small": 200, "tiny": 3}
 VIEWPOINTS = ("fixed", "varied")
 MAX_TRIALS, MIN_NEGATIVES = 192, 12
@@ -176,7 +177,8 @@ def _scene(index: int, recipe: Recipe, background: bool = False):
 class TrialJudge:
     """Executes detected rectangles on the scenes of a dataset this module wrote: the same simulated
     grasp trial that labelled it, on the very scene of the image (the simulated counterpart of the
-    thesis's robot experiments, sec. 2.8). `for_data` gives None for any other directory (real Cornell)."""
+    thesis's robot experiments, sec. 2.8). `for_data` gives None for any other directory (real Cornell) and for
+    a set drawn from an earlier recipe of its object set (a household set of version 6)."""
 
     def __init__(self, recipe: Recipe) -> None:
         self.recipe = recipe
@@ -191,7 +193,10 @@ class TrialJudge:
             return None
         if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
             return None
-        return cls(Recipe.of(manifest))
+        recipe = Recipe.of(manifest)
+        if int(manifest.get("version", 0)) < REPLAYABLE.get(recipe.object_set, 0):
+            return None  # drawn from an earlier recipe of its object set: its scenes cannot be rebuilt
+        return cls(recipe)
 
     def executes(self, index: int, rect: GraspRectangle) -> bool:
         """Whether the gripper, sent to `rect` in image `index`, lifts the object and holds it."""
