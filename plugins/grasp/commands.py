@@ -166,18 +166,6 @@ def _plausible(depth: np.ndarray, unit: str, path: Path) -> np.ndarray:
     return depth
 
 
-def _draw_grasp(bgr: np.ndarray, rect, plate_colour: tuple[int, int, int]) -> np.ndarray:
-    """The rectangle in green, its gripper plates (the edges p1 p2 and p3 p0, across the opening axis p0 p1)
-    in `plate_colour`."""
-    import cv2  # noqa: PLC0415
-
-    pts = rect.corners.astype(np.int32)
-    cv2.polylines(bgr, [pts], True, (0, 200, 0), 2)
-    cv2.line(bgr, tuple(pts[1]), tuple(pts[2]), plate_colour, 2)
-    cv2.line(bgr, tuple(pts[3]), tuple(pts[0]), plate_colour, 2)
-    return bgr
-
-
 def detect(
     rgb_path: Path,
     depth_path: Path,
@@ -245,10 +233,12 @@ def detect(
         "focal_px": focal_px,
         "searched_size": [work_rgb.shape[1], work_rgb.shape[0]],
     }
+    from dlrobo_grasp.report import draw_grasp  # noqa: PLC0415
+
     if json_out:
         atomic_write_json(json_out, result)
     if png:
-        atomic_write_bytes(png, encode_png(_draw_grasp(rgb[..., ::-1].copy(), r, (0, 0, 255))))
+        atomic_write_bytes(png, encode_png(draw_grasp(rgb[..., ::-1].copy(), r, (0, 0, 255))))
     if score_map:
         left, right = plate_score_maps(rows, det.detail.first_pass, work_depth.shape)
         if scale != 1.0:
@@ -258,7 +248,7 @@ def detect(
         for channel, best in ((2, left), (0, right)):  # the maxima saturate: shown as log-odds 0 .. 10
             odds = np.log(np.maximum(best, 1e-6)) - np.log(np.maximum(1.0 - best, 1e-6))
             img[..., channel] = np.maximum(img[..., channel], 255 * np.clip(odds / 10.0, 0.0, 1.0) * (best > 0))
-        img = _draw_grasp(np.ascontiguousarray(img.astype(np.uint8)), r, (0, 255, 255))
+        img = draw_grasp(np.ascontiguousarray(img.astype(np.uint8)), r, (0, 255, 255))
         label = f"{gripper[0]}: best first-pass log-odds by plate centre (red left, blue right, 0..10)"
         cv2.putText(img, label, (8, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
         atomic_write_bytes(score_map, encode_png(img))

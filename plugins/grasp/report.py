@@ -434,7 +434,7 @@ def dataset_sheet(root: Path, count: int = 24) -> tuple[bytes, dict]:
                 areas.append(found.mask.mean())
         if k in picks:  # at most SHEET_RECTANGLES of them drawn, spread over the list
             for j in np.unique(np.linspace(0, len(truths) - 1, min(SHEET_RECTANGLES, len(truths))).round()):
-                _draw_plates(bgr, truths[int(j)])
+                draw_grasp(bgr, truths[int(j)], outline=1)
             tile = cv2.resize(bgr, (320, 240), interpolation=cv2.INTER_AREA)
             cv2.putText(tile, f"pcd{image.number:04d} ({len(truths)} +)", (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5,
                         (0, 0, 0), 1, cv2.LINE_AA)  # fmt: skip
@@ -462,11 +462,13 @@ def dataset_sheet(root: Path, count: int = 24) -> tuple[bytes, dict]:
     return encode_png(sheet), figures
 
 
-def _draw_plates(bgr: np.ndarray, rect) -> None:
-    """A rectangle thin in green, its gripper plates (the edges across the opening axis p0 p1) in red."""
+def draw_grasp(bgr: np.ndarray, rect, plate_colour=(0, 0, 230), outline: int = 2) -> np.ndarray:
+    """A rectangle drawn in place: its outline in green (`outline` px), its gripper plates (the edges p1 p2
+    and p3 p0, across the opening axis p0 p1) in `plate_colour`, 2 px."""
     import cv2  # noqa: PLC0415
 
     pts = rect.corners.astype(np.int32)
-    cv2.polylines(bgr, [pts], True, (0, 170, 0), 1)
-    cv2.line(bgr, tuple(pts[1]), tuple(pts[2]), (0, 0, 230), 2)
-    cv2.line(bgr, tuple(pts[3]), tuple(pts[0]), (0, 0, 230), 2)
+    cv2.polylines(bgr, [pts], True, (0, 200, 0), outline)
+    cv2.line(bgr, tuple(pts[1]), tuple(pts[2]), plate_colour, 2)
+    cv2.line(bgr, tuple(pts[3]), tuple(pts[0]), plate_colour, 2)
+    return bgr

@@ -23,15 +23,13 @@ from __future__ import annotations
 
 import hashlib
 import importlib.metadata
-import shutil
-import tempfile
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
-from dlrobo_sapien.objects import CATEGORIES, ObjectSpec, Part, _cache_dir, mtl_texture, write_obj
+from dlrobo_sapien.objects import CATEGORIES, ObjectSpec, Part, _cache_dir, cached_folder, mtl_texture, write_obj
 
 VERSION = 7  # of the recipes below: a change of geometry or texture drawing makes new cache entries
 PACKAGES = {  # distribution: (licence, where it says so)
@@ -548,10 +546,7 @@ def realise(spec: ObjectSpec) -> ObjectSpec:
     from dlrobo.frames import encode_png  # noqa: PLC0415
     from dlrobo_sapien.textures import object_texture  # noqa: PLC0415
 
-    folder = _cache_dir().parent / "household" / _key(spec)
-    if not (folder / "done").exists():
-        folder.parent.mkdir(parents=True, exist_ok=True)
-        scratch = Path(tempfile.mkdtemp(prefix=f".{folder.name}-", dir=folder.parent))
+    def fill(scratch: Path) -> None:
         rng = np.random.default_rng(spec.meta["seed"])
         if "source" in spec.meta:
             visual, uv, hulls, texture = _real(spec, rng)
@@ -572,15 +567,8 @@ def realise(spec: ObjectSpec) -> ObjectSpec:
         (scratch / "texture.png").write_bytes(encode_png(np.ascontiguousarray(texture[..., ::-1])))
         for k, points in enumerate(hulls):
             trimesh.Trimesh(points).convex_hull.export(scratch / f"hull_{k:02d}.obj")
-        (scratch / "done").write_text(str(len(hulls)))
-        if not (folder / "done").exists():  # another process may have finished it meanwhile
-            shutil.rmtree(folder, ignore_errors=True)
-            try:
-                scratch.rename(folder)
-            except OSError:
-                shutil.rmtree(scratch, ignore_errors=True)
-        else:
-            shutil.rmtree(scratch, ignore_errors=True)
+
+    folder = cached_folder(_cache_dir().parent / "household" / _key(spec), fill)
     parts = tuple(Part("convex", (), (0.0, 0.0, 0.0), mesh_file=str(h)) for h in sorted(folder.glob("hull_*.obj")))
     meta = {**spec.meta, "mesh": str(folder / "surface.obj"), "texture": str(folder / "texture.png")}
     return replace(spec, parts=parts, meta=meta)

@@ -255,27 +255,44 @@ def _read_mesh(path: Path):
     return surface
 
 
-def _hull_files(surface, key: str) -> list[Path]:
-    """The convex decomposition (coacd) of a mesh as OBJ files, cached under its content hash."""
+def cached_folder(folder: Path, fill) -> Path:
+    """`folder`, made once: `fill(scratch)` writes its files into a scratch folder beside it, which then
+    becomes `folder` by one rename (atomic: a half-written folder is never used; when another process
+    finished first, its folder is kept)."""
     import shutil  # noqa: PLC0415
     import tempfile  # noqa: PLC0415
 
+    if (folder / "done").exists():
+        return folder
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    scratch = Path(tempfile.mkdtemp(prefix=f".{folder.name}-", dir=folder.parent))
+    try:
+        fill(scratch)
+        (scratch / "done").write_text("")
+        if not (folder / "done").exists():
+            shutil.rmtree(folder, ignore_errors=True)
+            scratch.rename(folder)
+    except OSError:
+        if not (folder / "done").exists():
+            raise
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+    return folder
+
+
+def _hull_files(surface, key: str) -> list[Path]:
+    """The convex decomposition (coacd) of a mesh as OBJ files, cached under its content hash."""
     import coacd  # noqa: PLC0415
     import trimesh  # noqa: PLC0415
 
-    folder = _cache_dir() / key
-    if not (folder / "done").exists():
-        folder.parent.mkdir(parents=True, exist_ok=True)
-        scratch = Path(tempfile.mkdtemp(prefix=f".{key}-", dir=folder.parent))
+    def fill(scratch: Path) -> None:
         coacd.set_log_level("error")
         pieces = coacd.run_coacd(coacd.Mesh(surface.vertices, surface.faces), threshold=0.05,
                                  max_convex_hull=MAX_HULLS, seed=0)  # fmt: skip
         for k, (v, f) in enumerate(pieces):
             trimesh.Trimesh(v, f).export(scratch / f"hull_{k:02d}.obj")
-        (scratch / "done").write_text(str(len(pieces)))
-        shutil.rmtree(folder, ignore_errors=True)
-        scratch.rename(folder)  # atomic: a half-written decomposition is never used
-    return sorted(folder.glob("hull_*.obj"))
+
+    return sorted(cached_folder(_cache_dir() / key, fill).glob("hull_*.obj"))
 
 
 def load_mesh_objects(directory: str | Path, density: float = 400.0) -> list[ObjectSpec]:
