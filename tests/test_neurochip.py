@@ -77,6 +77,17 @@ def test_cardinality_is_enforced_per_neuron():
     run_network(net(five_values, [10], [0], 5), np.zeros(5), 1, spec=ChipSpec(cardinality=5))
 
 
+def test_a_network_loaded_once_runs_with_new_rates_and_is_checked_per_chip():
+    loaded = net([[1, 2, 3, 4, 5, 0]], [10], [0], 5)
+    first = run_network(loaded, np.full(5, 0.5), 40, spec=ChipSpec(cardinality=5))
+    again = run_network(loaded, np.full(5, 0.25), 40, spec=ChipSpec(cardinality=5))
+    assert again.spike_counts[0] < first.spike_counts[0]  # the new rates are used, not the first run's
+    assert again.spike_counts.tolist() == run_network(net([[1, 2, 3, 4, 5, 0]], [10], [0], 5), np.full(5, 0.25), 40,
+                                                      spec=ChipSpec(cardinality=5)).spike_counts.tolist()  # fmt: skip
+    with pytest.raises(BadInputError, match="allows 4"):  # the same network on a smaller chip: checked again
+        run_network(loaded, np.full(5, 0.5), 40)
+
+
 def test_weight_range_and_integers_are_enforced():
     with pytest.raises(BadInputError, match="allows"):
         run_network(net([[300, 0]], [10], [0], 1), np.zeros(1), 1)
@@ -125,20 +136,25 @@ def _reference_run(weights, threshold, leak, floor, n_axons, q, ticks):
     return counts, events, trace, axon_spikes
 
 
+@pytest.mark.parametrize("layout", ["scattered", "dense"])
 @pytest.mark.parametrize("kernel", ["float32", "int32"])
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_random_networks_match_a_plain_reference_of_eq_4_1(seed, kernel, monkeypatch):
+def test_random_networks_match_a_plain_reference_of_eq_4_1(seed, kernel, layout, monkeypatch):
     from dlrobo_neurochip import emulator
 
     if kernel == "int32":  # the path of networks whose potentials can leave float32's exact integers
         monkeypatch.setattr(emulator, "EXACT_FLOAT32", 0)
     # axons with no, one (the branch-free path, several sharing a target) and several targets, excitatory
-    # and inhibitory; excitatory and inhibitory recurrence
+    # and inhibitory; excitatory and inhibitory recurrence. "dense": most neurons get three one-target
+    # axons (as the obstacle pipeline's psi units do), which the chip lays out as ranks by targets
     rng = np.random.default_rng(seed)
-    n, n_axons, ticks = 12, 24, 60
+    n, n_axons, ticks = 12, 24 if layout == "scattered" else 60, 60
     weights = np.zeros((n, n_axons + n), np.int64)
     for a in range(n_axons):
-        targets = rng.choice(n, size=a % 4, replace=False)
+        if a >= 24:
+            targets = np.array([a % n]) if a % n != 5 and a != 59 else np.zeros(0, int)  # one column padded
+        else:
+            targets = rng.choice(n, size=a % 4, replace=False) if layout == "scattered" else np.zeros(0, int)
         weights[targets, a] = rng.integers(-20, 40, targets.size)
     recurrent = rng.random((n, n)) < 0.3
     weights[:, n_axons:][recurrent] = rng.integers(-30, 30, recurrent.sum())
@@ -152,6 +168,7 @@ def test_random_networks_match_a_plain_reference_of_eq_4_1(seed, kernel, monkeyp
     chosen = emulator._exact_type(network, spec.reach(network), np.zeros(n, np.int64), floor.astype(np.int64), ticks)
     assert chosen.__name__ == kernel
     run = run_network(network, rates, ticks, record=np.arange(n), spec=spec)
+    assert (emulator._programme(network, spec).grid[0] > 1) == (layout == "dense")
     q = rates_to_phase_steps(rates).tolist()
     counts, events, trace, axon_spikes = _reference_run(weights.tolist(), threshold.tolist(), leak.tolist(),
                                                         floor.tolist(), n_axons, q, ticks)  # fmt: skip

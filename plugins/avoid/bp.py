@@ -164,19 +164,53 @@ def _neighbour_pairs(grid: RegionGrid) -> tuple[np.ndarray, np.ndarray]:
 
 
 def build_bp_network(models: list[ObstacleModel], scaled: np.ndarray, settings: BPSettings) -> BPNetwork:
-    """Wire psi units (input axons = the non-zero features of each region, weights theta) and mu units."""
+    """Wire psi units (input axons = the non-zero features of each region, weights theta) and mu units. The
+    wiring depends on the models, the grid and the settings only, so it is made once (`_wiring`, cached by
+    the models' contents) and a frame brings just its axon rates: the same network object every frame, which
+    a backend may keep programmed."""
+    grid = RegionGrid(scaled.shape[0], scaled.shape[1])
+    key = tuple(_fingerprint(m) for m in models)
+    network, gather = _wiring(key, (grid.rows, grid.cols), settings, tuple(models))
+    flat = np.ascontiguousarray(scaled).reshape(-1)
+    return BPNetwork(network, flat[gather] if gather.size else np.zeros(0), len(models), grid)
+
+
+def _fingerprint(model: ObstacleModel) -> str:
+    import hashlib  # noqa: PLC0415
+
+    h = hashlib.sha1(np.ascontiguousarray(model.weights, np.float64).tobytes())
+    h.update(np.ascontiguousarray(model.bias, np.float64).tobytes())
+    return f"{model.weights.shape}:{h.hexdigest()}"
+
+
+_WIRINGS: dict = {}
+
+
+def _wiring(key: tuple, shape: tuple[int, int], settings: BPSettings, models: tuple) -> tuple[Any, np.ndarray]:
+    """(the network, the index of each axon's feature in the frame's flattened (rows, cols, F) features)
+    of models whose contents are `key`; the last few are kept."""
+    found = _WIRINGS.get((key, shape, settings))
+    if found is None:
+        found = _wire(list(models), RegionGrid(*shape), settings)
+        if len(_WIRINGS) >= 8:
+            _WIRINGS.pop(next(iter(_WIRINGS)))
+        _WIRINGS[(key, shape, settings)] = found
+    return found
+
+
+def _wire(models: list[ObstacleModel], grid: RegionGrid, settings: BPSettings) -> tuple[Any, np.ndarray]:
     from dlrobo.spiking import SpikingNetwork  # noqa: PLC0415
 
-    grid = RegionGrid(scaled.shape[0], scaled.shape[1])
     n_reg = grid.rows * grid.cols
     n_models = len(models)
     n_neurons = 2 * n_models * n_reg
     x0, x1 = log_sigmoid_ramp(settings.epsilon)
-    rows, cols, vals, rates = [], [], [], []
+    rows, cols, vals, gather = [], [], [], []
     threshold = np.zeros(n_neurons, np.int64)
     leak = np.zeros(n_neurons, np.int64)
     n_axons = 0
     region_of_row = np.repeat(np.arange(grid.rows), grid.cols)
+    n_features = models[0].weights.shape[1] if models else 0
     for m, model in enumerate(models):
         band_of_region = model.band_rows(grid)[region_of_row]
         scale = settings.psi_alpha / (x1 - x0)
@@ -187,7 +221,6 @@ def build_bp_network(models: list[ObstacleModel], scaled: np.ndarray, settings: 
         psi = np.arange(m * n_reg, (m + 1) * n_reg)
         threshold[psi] = max(1, round(settings.rate_scale * scale * (x1 - x0)))
         leak[psi] = -np.round(scale * (model.bias[band_of_region] - x0)).astype(np.int64)
-        flat = scaled.reshape(n_reg, -1)
         for b in range(model.bands):
             feats = np.flatnonzero(q_weights[b])
             regs = np.flatnonzero(band_of_region == b)
@@ -197,7 +230,7 @@ def build_bp_network(models: list[ObstacleModel], scaled: np.ndarray, settings: 
             rows.append(np.repeat(psi[regs], feats.size))
             cols.append(axon_ids)
             vals.append(np.tile(q_weights[b, feats], regs.size))
-            rates.append(flat[np.ix_(regs, feats)].ravel())
+            gather.append((regs[:, None] * n_features + feats[None, :]).ravel())
             n_axons += axon_ids.size
     # columns in order, built as CSC directly (each axon has its one psi unit; each psi unit feeds its mu
     # unit; each mu unit its grid neighbours, in row order): no COO sort per frame
@@ -233,7 +266,7 @@ def build_bp_network(models: list[ObstacleModel], scaled: np.ndarray, settings: 
         floor=floor,
         names={"psi": slice(0, n_models * n_reg), "mu": slice(n_models * n_reg, n_neurons)},
     )
-    return BPNetwork(network, np.concatenate(rates) if rates else np.zeros(0), n_models, grid)
+    return network, np.concatenate(gather) if gather else np.zeros(0, np.int64)
 
 
 def spiking_bp(

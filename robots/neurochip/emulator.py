@@ -23,6 +23,7 @@ Energy model: every spike (neuron or input axon) costs `pj_per_spike` (45 pJ on 
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 
 import numba
@@ -162,10 +163,11 @@ def _list_fired(spiked, fired):
 
 @numba.njit(cache=True)
 def _run(ticks, count_from, z, thr, leak, floor, ptr, idx, w, resolution, rec, pot_trace, spk_trace, one, other, unit):
-    """`one`: (step, target, weight) of the one-target axons, ordered by target; `other`: (axon, step) of
-    the rest (no target or several). Phases start at zero. Inputs are added to the potentials themselves
-    (Z + sum w Y, then the leak): the chip check keeps that sum within 32 bits."""
-    one_q, one_target, one_w = one
+    """`one`: the one-target axons as (steps, weights) grids (ranks, columns) and each column's target;
+    `other`: (axon, step) of the rest (no target or several). Phases start at zero. Inputs are added to the
+    potentials themselves (Z + sum w Y, then the leak): the chip check keeps that sum within 32 bits. The
+    one-target axons' spikes are not counted here: each spikes (ticks * step) // resolution times."""
+    one_q, one_w, one_target = one
     other_axon, other_q = other
     n_axons = ptr.shape[0] - 1 - z.shape[0]
     n = z.shape[0]
@@ -174,24 +176,24 @@ def _run(ticks, count_from, z, thr, leak, floor, ptr, idx, w, resolution, rec, p
     fired = np.empty(n, np.int32)  # the neurons of S_t, so that delivery and counting touch only those
     n_fired = 0
     counts = np.zeros(n, np.int32)
-    one_phase = np.zeros(one_q.shape[0], np.int32)
-    one_in = np.zeros_like(one_w)
+    one_phase = np.zeros_like(one_q)
+    column_in = np.zeros(one_q.shape[1], z.dtype)
+    res = np.int32(resolution)
+    zero = unit - unit
     other_phase = np.zeros(other_q.shape[0], np.int32)
     axon_spikes = 0
     neuron_spikes = 0
     events = 0
     for t in range(ticks):
-        one_spikes = 0
-        for j in range(one_q.shape[0]):  # Y_t of the one-target axons, without a branch: it vectorises
-            p = one_phase[j] + one_q[j]
-            spike = np.int32(p >= resolution)
-            one_phase[j] = p - resolution * spike
-            one_spikes += spike
-            one_in[j] = one_w[j] * spike
-        for j in range(one_q.shape[0]):  # ... and their inputs, added in the order of their targets
-            z[one_target[j]] += one_in[j]
-        axon_spikes += one_spikes
-        events += one_spikes
+        for r in range(one_q.shape[0]):  # Y_t of the one-target axons, rank by rank, without a branch
+            for c in range(one_q.shape[1]):
+                p = one_phase[r, c] + one_q[r, c]
+                spike = p >= res
+                one_phase[r, c] = p - res * spike
+                column_in[c] += one_w[r, c] * (unit * spike)
+        for c in range(one_q.shape[1]):  # ... and their inputs, one add per column
+            z[one_target[c]] += column_in[c]
+            column_in[c] = zero
         for j in range(other_q.shape[0]):  # Y_t of the other axons
             p = other_phase[j] + other_q[j]
             spike = p >= resolution
@@ -280,6 +282,75 @@ def rates_to_phase_steps(rates: np.ndarray, resolution: int = RATE_RESOLUTION) -
     return np.round(np.clip(rates, 0.0, 1.0) * resolution).astype(np.int64)
 
 
+@dataclass
+class _Programme:
+    """What the chip keeps of a network once it is loaded (checked against the spec, laid out for `_run`),
+    so that a network run again with new axon rates (a frame of the obstacle pipeline) is not prepared
+    again. The one-target axons form a grid: in the dense layout one column per target and one row per
+    rank among that target's axons (padded with silent axons, at most a quarter more), so that a tick adds
+    each target's input once; otherwise one row, in `_interleaved` order."""
+
+    reach: int
+    floor: np.ndarray
+    ptr: np.ndarray
+    idx: np.ndarray
+    single: np.ndarray  # the one-target axons
+    slot: np.ndarray  # ... and where each sits in the flattened grid
+    grid: tuple[int, int]
+    targets: np.ndarray  # each column's target
+    rest: np.ndarray  # the other axons
+    weights: dict  # dtype: (the synapses' weights, the grid of one-target weights)
+
+    def weights_as(self, dtype: type, data: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if dtype not in self.weights:
+            w = data.astype(dtype)
+            grid = np.zeros(self.grid[0] * self.grid[1], dtype)
+            grid[self.slot] = w[self.ptr[self.single]]
+            self.weights[dtype] = (w, grid.reshape(self.grid))
+        return self.weights[dtype]
+
+
+_PROGRAMMES: dict = {}  # (id of the network, spec): (a weak reference to it, its programme)
+
+
+def _programme(net: SpikingNetwork, spec: ChipSpec) -> _Programme:
+    key = (id(net), spec)
+    held = _PROGRAMMES.get(key)
+    if held is not None and held[0]() is net:
+        return held[1]
+    spec.check(net)
+    w = net.weights
+    ptr, idx = w.indptr.astype(np.int64), w.indices.astype(np.int64)
+    fan_out = np.diff(ptr[: net.n_axons + 1])
+    single, rest = np.flatnonzero(fan_out == 1), np.flatnonzero(fan_out != 1)
+    targets = idx[ptr[single]]
+    slot, grid, columns = _one_target_grid(targets, net.n_neurons)
+    floor = np.full(net.n_neurons, NO_FLOOR, np.int64) if net.floor is None else net.floor.astype(np.int64)
+    made = _Programme(spec.reach(net), floor, ptr, idx, single, slot, grid, columns, rest, {})
+    for stale in [k for k, (ref, _) in _PROGRAMMES.items() if ref() is None]:
+        del _PROGRAMMES[stale]
+    _PROGRAMMES[key] = (weakref.ref(net), made)
+    return made
+
+
+def _one_target_grid(targets: np.ndarray, n_neurons: int) -> tuple[np.ndarray, tuple[int, int], np.ndarray]:
+    """(each axon's slot in the flattened grid, the grid's (rows, columns), each column's target)."""
+    n = targets.size
+    if n == 0:
+        return np.zeros(0, np.int64), (1, 0), np.zeros(0, np.int64)
+    columns, column_of, per = np.unique(targets, return_inverse=True, return_counts=True)
+    rows = int(per.max())
+    if 4 * rows * columns.size <= 5 * n:  # dense: padding at most a quarter
+        by_column = np.argsort(column_of, kind="stable")
+        rank = np.empty(n, np.int64)
+        rank[by_column] = np.arange(n) - np.repeat(np.cumsum(per) - per, per)
+        return rank * columns.size + column_of, (rows, columns.size), columns
+    order = _interleaved(targets, n_neurons)
+    slot = np.empty(n, np.int64)
+    slot[order] = np.arange(n)
+    return slot, (1, n), targets[order]
+
+
 def run_network(
     net: SpikingNetwork,
     axon_rates: np.ndarray,
@@ -295,7 +366,7 @@ def run_network(
     (and the energy) count every spike of the run.
     """
     spec = spec or ChipSpec()
-    spec.check(net)
+    prog = _programme(net, spec)
     axon_rates = np.asarray(axon_rates, dtype=float).reshape(-1)
     if axon_rates.shape != (net.n_axons,):
         raise BadInputError(f"expected {net.n_axons} axon rates, got {axon_rates.shape[0]}")
@@ -306,47 +377,45 @@ def run_network(
     if initial_potential is not None:
         start = np.asarray(initial_potential)
         size = np.abs(np.asarray(start, float))
-        if start.shape != (n,) or not np.all(np.isfinite(size) & (size + spec.reach(net) < 1 << 31)):
+        if start.shape != (n,) or not np.all(np.isfinite(size) & (size + prog.reach < 1 << 31)):
             raise BadInputError(f"initial potentials must be {n} values within the chip's 32-bit range")
         z0[:] = start
-    floor = np.full(n, NO_FLOOR, np.int64) if net.floor is None else net.floor.astype(np.int64)
-    dtype = _exact_type(net, spec.reach(net), z0, floor, ticks)
+    dtype = _exact_type(net, prog.reach, z0, prog.floor, ticks)
     rec = np.zeros(0, np.int64) if record is None else np.asarray(record, np.int64)
     pot = np.zeros((ticks, rec.size), np.int64)
     spk = np.zeros((ticks, rec.size), np.bool_)
-    w = net.weights
-    ptr, idx, data = w.indptr.astype(np.int64), w.indices.astype(np.int64), w.data.astype(dtype)
+    data, w_grid = prog.weights_as(dtype, net.weights.data)
     q = rates_to_phase_steps(axon_rates).astype(np.int32)
-    fan_out = np.diff(ptr[: net.n_axons + 1])
-    single = np.flatnonzero(fan_out == 1)
-    single = single[_interleaved(idx[ptr[single]], n)]
-    rest = np.flatnonzero(fan_out != 1)
+    q_grid = np.zeros(prog.grid[0] * prog.grid[1], np.int32)
+    q_grid[prog.slot] = q[prog.single]
     counts, neuron_spikes, axon_spikes, events = _run(
         ticks,
         count_from,
         z0.astype(dtype),
         net.threshold.astype(dtype),
         net.leak.astype(dtype),
-        floor.astype(dtype),
-        ptr,
-        idx,
+        prog.floor.astype(dtype),
+        prog.ptr,
+        prog.idx,
         data,
         RATE_RESOLUTION,
         rec,
         pot,
         spk,
-        (q[single], idx[ptr[single]], data[ptr[single]]),
-        (rest, q[rest]),
+        (q_grid.reshape(prog.grid), w_grid, prog.targets),
+        (prog.rest, q[prog.rest]),
         dtype(1),
     )
+    single_spikes = int((ticks * q[prog.single].astype(np.int64) // RATE_RESOLUTION).sum())  # one event each
+    axon_spikes, events = int(axon_spikes) + single_spikes, int(events) + single_spikes
     energy = (neuron_spikes + axon_spikes) * spec.pj_per_spike * 1e-12
     return SpikingRun(
         ticks=ticks,
         spike_counts=counts,
         count_from=count_from,
         neuron_spikes=int(neuron_spikes),
-        axon_spikes=int(axon_spikes),
-        synaptic_events=int(events),
+        axon_spikes=axon_spikes,
+        synaptic_events=events,
         energy_j=float(energy),
         recorded=rec if rec.size else None,
         potentials=pot if rec.size else None,
