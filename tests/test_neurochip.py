@@ -240,3 +240,39 @@ def test_the_chip_counts_distinct_weights_as_the_network_does():
         dense = np.where(rng.random((n, n_axons + n)) < 0.2, rng.integers(-256, 256, (n, n_axons + n)), 0)
         network = SpikingNetwork(n_axons, np.full(n, 10), np.zeros(n), sp.csc_matrix(dense))
         assert ChipSpec().distinct_weights(network).tolist() == network.distinct_weights_per_neuron().tolist()
+
+
+def test_independent_halves_run_side_by_side_with_the_same_spikes(monkeypatch):
+    from dlrobo_neurochip import emulator
+
+    rng = np.random.default_rng(7)
+    n, n_axons, ticks = 16, 30, 50  # two blocks of 8 neurons; axons 0-13 feed the first, 14-27 the second
+    weights = np.zeros((n, n_axons + n), np.int64)
+    for a in range(28):
+        block = 0 if a < 14 else 8
+        targets = block + rng.choice(8, size=1 + a % 3, replace=False)
+        weights[targets, a] = rng.integers(-20, 40, targets.size)
+    for block in (0, 8):  # recurrence within each block only; axons 28 and 29 reach no one
+        inner = rng.random((8, 8)) < 0.4
+        weights[block : block + 8, n_axons + block : n_axons + block + 8][inner] = rng.integers(-30, 30, inner.sum())
+    weights[:, n_axons:] = np.where(np.eye(n, dtype=bool), 0, weights[:, n_axons:])
+    threshold, leak, floor = rng.integers(20, 60, n), rng.integers(-3, 4, n), np.where(rng.random(n) < 0.5, 0, -50)
+    rates = rng.random(n_axons)
+    spec = ChipSpec(cardinality=n + n_axons)
+
+    def fresh():
+        return SpikingNetwork(n_axons, threshold, leak, sp.csc_matrix(weights), floor=floor)
+
+    whole = run_network(fresh(), rates, ticks, spec=spec, count_from=10)
+    monkeypatch.setattr(emulator, "PARALLEL_MIN_NEURONS", 0)
+    split = fresh()
+    run = run_network(split, rates, ticks, spec=spec, count_from=10)
+    halves = sorted(part[0].tolist() for part in emulator._programme(split, spec).parts)
+    assert halves == [list(range(8)), list(range(8, 16))]
+    assert run.spike_counts.tolist() == whole.spike_counts.tolist()
+    assert (run.neuron_spikes, run.axon_spikes, run.synaptic_events) == (
+        whole.neuron_spikes, whole.axon_spikes, whole.synaptic_events)  # fmt: skip
+    counts, events, _, axon_spikes = _reference_run(weights.tolist(), threshold.tolist(), leak.tolist(),
+                                                    floor.tolist(), n_axons, rates_to_phase_steps(rates).tolist(),
+                                                    ticks)  # fmt: skip
+    assert run.axon_spikes == axon_spikes and run.synaptic_events == events

@@ -82,43 +82,80 @@ def _cells(img: np.ndarray, grid: RegionGrid) -> np.ndarray:
 
 
 def region_features(rgb: np.ndarray) -> np.ndarray:
-    """(rows, cols, 110) float32 features of an (H, W, 3) uint8 image."""
+    """(rows, cols, 110) float32 features of an (H, W, 3) uint8 image. The 14 filters and the colour run as
+    separate jobs on a small thread pool (OpenCV releases the interpreter; each job's arithmetic is the same
+    as run alone, so the features do not depend on the pool)."""
     rgb = np.asarray(rgb)
     if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
         raise BadInputError(f"expected an (H, W, 3) uint8 colour image, got {rgb.shape} {rgb.dtype}")
     grid = RegionGrid.of(*rgb.shape[:2])
     rgb = rgb[: grid.rows * CELL, : grid.cols * CELL]
-    grey, responses = filter_responses(rgb)
-    out = []
-    for r in responses:
-        mean = _cells(r, grid)
-        absolute = _cells(np.abs(r), grid)
-        sq = _cells(r * r, grid)
-        k3, k5 = np.ones((3, 3), np.uint8), np.ones((5, 5), np.uint8)
-        out += [
-            mean,
-            absolute,
-            cv2.dilate(absolute, k3, borderType=cv2.BORDER_REPLICATE),
-            cv2.blur(absolute, (3, 3), borderType=cv2.BORDER_REPLICATE),
-            cv2.dilate(absolute, k5, borderType=cv2.BORDER_REPLICATE),
-            cv2.blur(absolute, (5, 5), borderType=cv2.BORDER_REPLICATE),
-            np.sqrt(np.maximum(sq - mean * mean, 0.0)),
-        ]
+    grey = _grey(rgb)
+    half = cv2.pyrDown(grey)  # blurred and halved: the same kernels there are the coarser scale
+    jobs = [(grey, k) for k in _gabor_kernels()] + [(half, k) for k in _gabor_kernels()] + list(DOG_SCALES)
+    colour = _pool().submit(_colour_features, rgb, grey, grid)  # the longest jobs first: they share out best
+    filters = [_pool().submit(_filter_statistics, grey, jobs[k], grid) for k in (13, 12, *range(12))]
+    out = dict(zip((13, 12, *range(12)), (f.result() for f in filters), strict=True))
+    return np.stack([stat for k in range(len(jobs)) for stat in out[k]] + colour.result(), axis=-1).astype(np.float32)
+
+
+@lru_cache(maxsize=1)
+def _pool():
+    from concurrent.futures import ThreadPoolExecutor  # noqa: PLC0415
+
+    return ThreadPoolExecutor(max_workers=2, thread_name_prefix="features")
+
+
+def _unit(img: np.ndarray) -> np.ndarray:
+    """uint8 to float32 in [0, 1]: x / 255 in float32, as `img.astype(np.float32) / 255` but in one pass
+    (no float copy first: on a 320x240 colour frame, 0.15 ms against 1.3)."""
+    return np.divide(img, np.float32(255.0), dtype=np.float32)
+
+
+def _grey(rgb: np.ndarray) -> np.ndarray:
+    return _unit(cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY))
+
+
+def _response(grey: np.ndarray, job) -> np.ndarray:
+    """One filter's response: a Gabor kernel on the image or the half-size image, or a DoG's two sigmas."""
+    image, kernel = job
+    if isinstance(kernel, np.ndarray):
+        return cv2.filter2D(image, cv2.CV_32F, kernel)
+    return cv2.GaussianBlur(grey, (0, 0), image) - cv2.GaussianBlur(grey, (0, 0), kernel)
+
+
+def _filter_statistics(grey: np.ndarray, job, grid: RegionGrid) -> list[np.ndarray]:
+    """The 7 FILTER_STATS of one filter's response, per region."""
+    r = _response(grey, job)
+    mean = _cells(r, grid)
+    absolute = _cells(np.abs(r), grid)
+    sq = _cells(r * r, grid)
+    k3, k5 = np.ones((3, 3), np.uint8), np.ones((5, 5), np.uint8)
+    return [
+        mean,
+        absolute,
+        cv2.dilate(absolute, k3, borderType=cv2.BORDER_REPLICATE),
+        cv2.blur(absolute, (3, 3), borderType=cv2.BORDER_REPLICATE),
+        cv2.dilate(absolute, k5, borderType=cv2.BORDER_REPLICATE),
+        cv2.blur(absolute, (5, 5), borderType=cv2.BORDER_REPLICATE),
+        np.sqrt(np.maximum(sq - mean * mean, 0.0)),
+    ]
+
+
+def _colour_features(rgb: np.ndarray, grey: np.ndarray, grid: RegionGrid) -> list[np.ndarray]:
+    """The 12 COLOUR_FEATURES per region."""
     grey_cells = _cells(grey, grid)
     grey5 = cv2.blur(grey_cells, (5, 5), borderType=cv2.BORDER_REPLICATE)
     grey5_sq = cv2.blur(grey_cells * grey_cells, (5, 5), borderType=cv2.BORDER_REPLICATE)
-    out += colour_statistics(rgb, grid) + [grey5, np.sqrt(np.maximum(grey5_sq - grey5**2, 0.0))]
-    return np.stack(out, axis=-1).astype(np.float32)
+    return colour_statistics(rgb, grid) + [grey5, np.sqrt(np.maximum(grey5_sq - grey5**2, 0.0))]
 
 
 def filter_responses(rgb: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
     """The grey image of a grid-cropped uint8 image and its 14 filter responses (module docstring)."""
-    grey = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY).astype(np.float32) / 255.0
-    half = cv2.pyrDown(grey)  # blurred and halved: the same kernels there are the coarser scale
-    responses = [cv2.filter2D(grey, cv2.CV_32F, k) for k in _gabor_kernels()]
-    responses += [cv2.filter2D(half, cv2.CV_32F, k) for k in _gabor_kernels()]
-    responses += [cv2.GaussianBlur(grey, (0, 0), a) - cv2.GaussianBlur(grey, (0, 0), b) for a, b in DOG_SCALES]
-    return grey, responses
+    grey = _grey(rgb)
+    half = cv2.pyrDown(grey)
+    jobs = [(grey, k) for k in _gabor_kernels()] + [(half, k) for k in _gabor_kernels()] + list(DOG_SCALES)
+    return grey, [_response(grey, job) for job in jobs]
 
 
 @lru_cache(maxsize=1)
@@ -130,17 +167,14 @@ def _hue_tables() -> tuple[np.ndarray, np.ndarray]:
 
 def colour_statistics(rgb: np.ndarray, grid: RegionGrid) -> list[np.ndarray]:
     """The first 10 colour features per cell: mean and deviation of R, G, B, hue (cos, sin), S, V."""
-    colour = rgb.astype(np.float32) / 255.0
+    colour = _unit(rgb)
     mean_rgb = _cells(colour, grid)
     std_rgb = np.sqrt(np.maximum(_cells(colour * colour, grid) - mean_rgb**2, 0.0))
-    hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV_FULL)
+    hue, sat, val = cv2.split(cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV_FULL))
     cos_hue, sin_hue = _hue_tables()
     out = [mean_rgb[..., i] for i in range(3)] + [std_rgb[..., i] for i in range(3)]
-    out += [_cells(cos_hue[hsv[..., 0]], grid), _cells(sin_hue[hsv[..., 0]], grid)]
-    return out + [
-        _cells(hsv[..., 1].astype(np.float32) / 255.0, grid),
-        _cells(hsv[..., 2].astype(np.float32) / 255.0, grid),
-    ]
+    out += [_cells(cv2.LUT(hue, cos_hue), grid), _cells(cv2.LUT(hue, sin_hue), grid)]
+    return out + [_cells(_unit(sat), grid), _cells(_unit(val), grid)]
 
 
 def region_labels(obstacle: np.ndarray, min_fraction: float = 0.5) -> np.ndarray:

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import weakref
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numba
 import numpy as np
@@ -161,7 +162,7 @@ def _list_fired(spiked, fired):
     return n_fired
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _run(ticks, count_from, z, thr, leak, floor, ptr, idx, w, resolution, rec, pot_trace, spk_trace, one, other, unit):
     """`one`: the one-target axons as (steps, weights) grids (ranks, columns) and each column's target;
     `other`: (axon, step) of the rest (no target or several). Phases start at zero. Inputs are added to the
@@ -300,6 +301,8 @@ class _Programme:
     targets: np.ndarray  # each column's target
     rest: np.ndarray  # the other axons
     weights: dict  # dtype: (the synapses' weights, the grid of one-target weights)
+    parts: list | None = None  # (neurons, axons, network) of the independent parts run side by side
+    silent: np.ndarray | None = None  # ... and the axons with no target, which no part holds
 
     def weights_as(self, dtype: type, data: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if dtype not in self.weights:
@@ -313,7 +316,8 @@ class _Programme:
 _PROGRAMMES: dict = {}  # (id of the network, spec): (a weak reference to it, its programme)
 
 
-def _programme(net: SpikingNetwork, spec: ChipSpec) -> _Programme:
+def _programme(net: SpikingNetwork, spec: ChipSpec, split: bool = True) -> _Programme:
+    """`net`'s programme on a chip of `spec` (made once); `split`: look for independent parts."""
     key = (id(net), spec)
     held = _PROGRAMMES.get(key)
     if held is not None and held[0]() is net:
@@ -327,10 +331,56 @@ def _programme(net: SpikingNetwork, spec: ChipSpec) -> _Programme:
     slot, grid, columns = _one_target_grid(targets, net.n_neurons)
     floor = np.full(net.n_neurons, NO_FLOOR, np.int64) if net.floor is None else net.floor.astype(np.int64)
     made = _Programme(spec.reach(net), floor, ptr, idx, single, slot, grid, columns, rest, {})
+    if split:
+        made.parts, made.silent = _parts(net, ptr, idx)
     for stale in [k for k, (ref, _) in _PROGRAMMES.items() if ref() is None]:
         del _PROGRAMMES[stale]
     _PROGRAMMES[key] = (weakref.ref(net), made)
     return made
+
+
+PARALLEL_MIN_NEURONS = 4096  # a network this large whose parts are independent runs them on two threads
+
+
+def _parts(net: SpikingNetwork, ptr: np.ndarray, idx: np.ndarray) -> tuple[list | None, np.ndarray | None]:
+    """The network as two independent halves (no synapse between them; found as the connected components
+    of its synapse graph, shared out by size), each a network of its own, and the axons with no target;
+    (None, None) where it is small or does not split evenly (a third of the work at least on each side).
+    Like the cores of a chip, the halves then run side by side, with the same spikes as run together."""
+    from scipy.sparse import coo_matrix  # noqa: PLC0415
+    from scipy.sparse.csgraph import connected_components  # noqa: PLC0415
+
+    n, a = net.n_neurons, net.n_axons
+    if n < PARALLEL_MIN_NEURONS:
+        return None, None
+    source = np.repeat(np.arange(a + n), np.diff(ptr))
+    graph = coo_matrix((np.ones(idx.size, np.int8), (a + idx, source)), shape=(a + n, a + n))
+    _, component = connected_components(graph, directed=False)
+    cost = np.bincount(component[a:], minlength=component.max() + 1).astype(np.int64)  # neurons ...
+    cost += np.bincount(component[idx + a], minlength=cost.size)  # ... and synapses
+    side, load = np.zeros(cost.size, np.int64), [0, 0]
+    for c in np.argsort(-cost, kind="stable"):
+        if cost[c]:
+            side[c] = int(load[1] < load[0])
+            load[side[c]] += int(cost[c])
+    if min(load) * 3 < sum(load):
+        return None, None
+    parts = []
+    for half in (0, 1):
+        neurons = np.flatnonzero(side[component[a:]] == half)
+        axons = np.flatnonzero((side[component[:a]] == half) & (np.diff(ptr[: a + 1]) > 0))
+        weights = net.weights[neurons][:, np.concatenate([axons, a + neurons])]
+        floor = None if net.floor is None else net.floor[neurons]
+        parts.append((neurons, axons, SpikingNetwork(axons.size, net.threshold[neurons], net.leak[neurons],
+                                                     weights.tocsc(), floor=floor)))  # fmt: skip
+    return parts, np.flatnonzero(np.diff(ptr[: a + 1]) == 0)
+
+
+@lru_cache(maxsize=1)
+def _threads():
+    from concurrent.futures import ThreadPoolExecutor  # noqa: PLC0415
+
+    return ThreadPoolExecutor(max_workers=2, thread_name_prefix="chip")
 
 
 def _one_target_grid(targets: np.ndarray, n_neurons: int) -> tuple[np.ndarray, tuple[int, int], np.ndarray]:
@@ -359,14 +409,15 @@ def run_network(
     record: np.ndarray | None = None,
     initial_potential: np.ndarray | None = None,
     count_from: int = 0,
+    _whole: bool = False,
 ) -> SpikingRun:
     """Run `net` for `ticks` with its axons rate coded at `axon_rates` (shape (A,), values in [0, 1]).
 
     `spike_counts` counts each neuron's spikes from tick `count_from` on (a read-out window); the totals
-    (and the energy) count every spike of the run.
+    (and the energy) count every spike of the run. (`_whole`: a part of a split network, run as it is.)
     """
     spec = spec or ChipSpec()
-    prog = _programme(net, spec)
+    prog = _programme(net, spec, split=not _whole)
     axon_rates = np.asarray(axon_rates, dtype=float).reshape(-1)
     if axon_rates.shape != (net.n_axons,):
         raise BadInputError(f"expected {net.n_axons} axon rates, got {axon_rates.shape[0]}")
@@ -380,6 +431,8 @@ def run_network(
         if start.shape != (n,) or not np.all(np.isfinite(size) & (size + prog.reach < 1 << 31)):
             raise BadInputError(f"initial potentials must be {n} values within the chip's 32-bit range")
         z0[:] = start
+    if prog.parts is not None and record is None and initial_potential is None:
+        return _run_parts(prog, net, axon_rates, ticks, spec, count_from)
     dtype = _exact_type(net, prog.reach, z0, prog.floor, ticks)
     rec = np.zeros(0, np.int64) if record is None else np.asarray(record, np.int64)
     pot = np.zeros((ticks, rec.size), np.int64)
@@ -420,4 +473,27 @@ def run_network(
         recorded=rec if rec.size else None,
         potentials=pot if rec.size else None,
         spikes=spk if rec.size else None,
+    )
+
+
+def _run_parts(prog: _Programme, net: SpikingNetwork, axon_rates: np.ndarray, ticks: int, spec: ChipSpec,
+               count_from: int) -> SpikingRun:  # fmt: skip
+    """`run_network` of a network in independent parts: each on a thread, their counts put together."""
+    runs = list(_threads().map(lambda part: run_network(part[2], axon_rates[part[1]], ticks, spec,
+                                                        count_from=count_from, _whole=True), prog.parts))  # fmt: skip
+    counts = np.zeros(net.n_neurons, np.int32)
+    for (neurons, _, _), run in zip(prog.parts, runs, strict=True):
+        counts[neurons] = run.spike_counts
+    q = rates_to_phase_steps(axon_rates[prog.silent])
+    silent = int((ticks * q // RATE_RESOLUTION).sum())  # spikes that reach no one
+    neuron_spikes = sum(r.neuron_spikes for r in runs)
+    axon_spikes = sum(r.axon_spikes for r in runs) + silent
+    return SpikingRun(
+        ticks=ticks,
+        spike_counts=counts,
+        count_from=count_from,
+        neuron_spikes=neuron_spikes,
+        axon_spikes=axon_spikes,
+        synaptic_events=sum(r.synaptic_events for r in runs),
+        energy_j=float((neuron_spikes + axon_spikes) * spec.pj_per_spike * 1e-12),
     )
