@@ -267,8 +267,10 @@ def test_independent_halves_run_side_by_side_with_the_same_spikes(monkeypatch):
     monkeypatch.setattr(emulator, "PARALLEL_MIN_NEURONS", 0)
     split = fresh()
     run = run_network(split, rates, ticks, spec=spec, count_from=10)
-    halves = sorted(part[0].tolist() for part in emulator._programme(split, spec).parts)
+    halves = sorted(part[0].tolist() for part in emulator._programme(split, spec).split[0])
     assert halves == [list(range(8)), list(range(8, 16))]
+    one_thread = run_network(split, rates, ticks, spec=spec, count_from=10, threads=1)  # the same network, whole
+    assert one_thread.spike_counts.tolist() == whole.spike_counts.tolist()
     assert run.spike_counts.tolist() == whole.spike_counts.tolist()
     assert (run.neuron_spikes, run.axon_spikes, run.synaptic_events) == (
         whole.neuron_spikes, whole.axon_spikes, whole.synaptic_events)  # fmt: skip

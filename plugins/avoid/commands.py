@@ -258,7 +258,9 @@ def benchmark(chip_for: ChipFor, models: Path, json_out: Path | None) -> dict:
     chip = chip_for(max(CARDINALITIES))
     empty, wired = _lif_network(n, 0), _lif_network(n, 8)
     t_cold_chip = _median_time(lambda: chip.run_spiking(empty, np.zeros(0), 5), 1)  # numba compiles: the cold call
-    t_empty = _median_time(lambda: chip.run_spiking(empty, np.zeros(0), ticks), 3)
+    one = {"threads": 1} if "threads" in getattr(chip, "run_options", ()) else {}  # on one thread, as numpy runs
+    t_empty = _median_time(lambda: chip.run_spiking(empty, np.zeros(0), ticks, **one), 3)
+    t_empty_threads = _median_time(lambda: chip.run_spiking(empty, np.zeros(0), ticks), 3)  # halves side by side
     run = chip.run_spiking(wired, np.zeros(0), 200)
     t_wired = _median_time(lambda: chip.run_spiking(wired, np.zeros(0), 200), 3)
     baseline = _numpy_lif_baseline(n, 200)
@@ -284,6 +286,7 @@ def benchmark(chip_for: ChipFor, models: Path, json_out: Path | None) -> dict:
         "neuron_steps_per_s": n * ticks / t_empty,
         "numpy_int32_neuron_steps_per_s": baseline,
         "emulator_vs_numpy": (n * ticks / t_empty) / baseline,
+        "neuron_steps_per_s_two_threads": n * ticks / t_empty_threads,
         "synaptic_events_per_s": run.synaptic_events / t_wired,
         "wired_network": {"neurons": n, "fan_out": 8, "ticks": 200, "spikes": run.neuron_spikes},
         "pipeline_fps": 1.0 / t_pipe,
@@ -313,6 +316,7 @@ def benchmark(chip_for: ChipFor, models: Path, json_out: Path | None) -> dict:
         "neuron_steps_per_s",
         "numpy_int32_neuron_steps_per_s",
         "emulator_vs_numpy",
+        "neuron_steps_per_s_two_threads",
         "synaptic_events_per_s",
         "pipeline_fps",
         "spikes_per_frame",

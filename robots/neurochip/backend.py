@@ -1,6 +1,8 @@
 """The neuromorphic chip backend: runs LLIF networks on the emulator (thesis eq. 4.1).
 
 Options: cardinality (distinct non-zero weights per neuron, 4 on the cited chip), pj_per_spike (45).
+Run options beside `record` and `count_from`: `threads` (2: a network's independent halves side by side,
+as a chip's cores run; 1: as one; the spikes are the same).
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ class NeurochipBackend(Backend, SpikingCompute):
     kind = "compute"
     capabilities = frozenset({"spiking_compute"})
     limits = MappingProxyType({"weight_cardinality": 4, "pj_per_spike": 45.0, "tick_s": 1e-3})
+    run_options = frozenset({"record", "count_from", "threads"})
 
     def __init__(self, cardinality: int | None = None, pj_per_spike: float | None = None, **options: Any) -> None:
         super().__init__(**options)

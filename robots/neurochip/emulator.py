@@ -301,8 +301,7 @@ class _Programme:
     targets: np.ndarray  # each column's target
     rest: np.ndarray  # the other axons
     weights: dict  # dtype: (the synapses' weights, the grid of one-target weights)
-    parts: list | None = None  # (neurons, axons, network) of the independent parts run side by side
-    silent: np.ndarray | None = None  # ... and the axons with no target, which no part holds
+    split: tuple | None = None  # (parts, silent axons) of `_parts`, found on the first run on two threads
 
     def weights_as(self, dtype: type, data: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if dtype not in self.weights:
@@ -316,8 +315,8 @@ class _Programme:
 _PROGRAMMES: dict = {}  # (id of the network, spec): (a weak reference to it, its programme)
 
 
-def _programme(net: SpikingNetwork, spec: ChipSpec, split: bool = True) -> _Programme:
-    """`net`'s programme on a chip of `spec` (made once); `split`: look for independent parts."""
+def _programme(net: SpikingNetwork, spec: ChipSpec) -> _Programme:
+    """`net`'s programme on a chip of `spec` (made once)."""
     key = (id(net), spec)
     held = _PROGRAMMES.get(key)
     if held is not None and held[0]() is net:
@@ -331,8 +330,6 @@ def _programme(net: SpikingNetwork, spec: ChipSpec, split: bool = True) -> _Prog
     slot, grid, columns = _one_target_grid(targets, net.n_neurons)
     floor = np.full(net.n_neurons, NO_FLOOR, np.int64) if net.floor is None else net.floor.astype(np.int64)
     made = _Programme(spec.reach(net), floor, ptr, idx, single, slot, grid, columns, rest, {})
-    if split:
-        made.parts, made.silent = _parts(net, ptr, idx)
     for stale in [k for k, (ref, _) in _PROGRAMMES.items() if ref() is None]:
         del _PROGRAMMES[stale]
     _PROGRAMMES[key] = (weakref.ref(net), made)
@@ -409,15 +406,18 @@ def run_network(
     record: np.ndarray | None = None,
     initial_potential: np.ndarray | None = None,
     count_from: int = 0,
-    _whole: bool = False,
+    threads: int = 2,
 ) -> SpikingRun:
     """Run `net` for `ticks` with its axons rate coded at `axon_rates` (shape (A,), values in [0, 1]).
 
     `spike_counts` counts each neuron's spikes from tick `count_from` on (a read-out window); the totals
-    (and the energy) count every spike of the run. (`_whole`: a part of a split network, run as it is.)
+    (and the energy) count every spike of the run. `threads`: 2 runs a large network's independent halves
+    side by side (`_parts`), 1 runs it as one; the spikes are the same.
     """
     spec = spec or ChipSpec()
-    prog = _programme(net, spec, split=not _whole)
+    if threads not in (1, 2):
+        raise BadInputError(f"threads must be 1 or 2, got {threads}")
+    prog = _programme(net, spec)
     axon_rates = np.asarray(axon_rates, dtype=float).reshape(-1)
     if axon_rates.shape != (net.n_axons,):
         raise BadInputError(f"expected {net.n_axons} axon rates, got {axon_rates.shape[0]}")
@@ -431,8 +431,11 @@ def run_network(
         if start.shape != (n,) or not np.all(np.isfinite(size) & (size + prog.reach < 1 << 31)):
             raise BadInputError(f"initial potentials must be {n} values within the chip's 32-bit range")
         z0[:] = start
-    if prog.parts is not None and record is None and initial_potential is None:
-        return _run_parts(prog, net, axon_rates, ticks, spec, count_from)
+    if threads == 2 and record is None and initial_potential is None:
+        if prog.split is None:
+            prog.split = _parts(net, prog.ptr, prog.idx)
+        if prog.split[0] is not None:
+            return _run_parts(*prog.split, net, axon_rates, ticks, spec, count_from)
     dtype = _exact_type(net, prog.reach, z0, prog.floor, ticks)
     rec = np.zeros(0, np.int64) if record is None else np.asarray(record, np.int64)
     pot = np.zeros((ticks, rec.size), np.int64)
@@ -476,15 +479,15 @@ def run_network(
     )
 
 
-def _run_parts(prog: _Programme, net: SpikingNetwork, axon_rates: np.ndarray, ticks: int, spec: ChipSpec,
-               count_from: int) -> SpikingRun:  # fmt: skip
+def _run_parts(parts: list, silent: np.ndarray, net: SpikingNetwork, axon_rates: np.ndarray, ticks: int,
+               spec: ChipSpec, count_from: int) -> SpikingRun:  # fmt: skip
     """`run_network` of a network in independent parts: each on a thread, their counts put together."""
     runs = list(_threads().map(lambda part: run_network(part[2], axon_rates[part[1]], ticks, spec,
-                                                        count_from=count_from, _whole=True), prog.parts))  # fmt: skip
+                                                        count_from=count_from, threads=1), parts))  # fmt: skip
     counts = np.zeros(net.n_neurons, np.int32)
-    for (neurons, _, _), run in zip(prog.parts, runs, strict=True):
+    for (neurons, _, _), run in zip(parts, runs, strict=True):
         counts[neurons] = run.spike_counts
-    q = rates_to_phase_steps(axon_rates[prog.silent])
+    q = rates_to_phase_steps(axon_rates[silent])
     silent = int((ticks * q // RATE_RESOLUTION).sum())  # spikes that reach no one
     neuron_spikes = sum(r.neuron_spikes for r in runs)
     axon_spikes = sum(r.axon_spikes for r in runs) + silent
