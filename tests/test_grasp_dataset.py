@@ -250,9 +250,16 @@ def test_eval_writes_tables_2_1_to_2_3_with_the_thesis_beside(tiny, tmp_path):
     result = CliRunner().invoke(app, args)
     assert result.exit_code == 0, result.output
     first = (results / "grasp-detection.json").read_text()
-    again = CliRunner().invoke(app, args)  # every fold is read back, nothing is retrained
+    shutil.copytree(results, tmp_path / "before")  # an earlier run to show beside (--compare)
+    bad = CliRunner().invoke(app, [*args, "--compare", str(tmp_path / "nothing")])
+    assert bad.exit_code == 2 and "--compare" in bad.output and "Traceback" not in bad.output
+    again = CliRunner().invoke(app, [*args, "--compare", str(tmp_path / "before")])  # every fold is read back
     assert again.exit_code == 0 and "read back" in again.output and "train," not in again.output, again.output
-    assert json.loads((results / "grasp-detection.json").read_text())["rows"] == json.loads(first)["rows"]
+    doc = json.loads((results / "grasp-detection.json").read_text())
+    assert [{k: v for k, v in r.items() if k != "earlier"} for r in doc["rows"]] == json.loads(first)["rows"]
+    assert doc["earlier"]["object_set"] == doc["object_set"] and doc["rows"][1]["earlier"]["image_rect"] == (
+        json.loads(first)["rows"][1]["image_rect"])  # fmt: skip
+    assert f"| {doc['object_set']} |" in (results / "grasp-modalities.md").read_text()
     detection = json.loads((results / "grasp-detection.json").read_text())["rows"]
     names = [r["name"] for r in detection]
     assert names[0] == "Chance" and "SAE, struct. reg. two-stage" in names and names[-1] == "GR-ConvNet"

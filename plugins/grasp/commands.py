@@ -412,12 +412,13 @@ def bench_detector(name: str, model: Path | None, cascade_model: Path | None, js
 
 def evaluate(data: Path, results: Path, json_out: Path | None, iterations: int, folds: int,
              max_images: int | None, work: Path | None = None, workers: int | Pool = 1,
-             network_iterations: int = 0) -> dict:  # fmt: skip
+             network_iterations: int = 0, compare: Path | None = None) -> dict:  # fmt: skip
     from dlrobo_grasp.evaluate import run  # noqa: PLC0415
-    from dlrobo_grasp.report import tables, write  # noqa: PLC0415
+    from dlrobo_grasp.report import earlier_tables, tables, write  # noqa: PLC0415
 
     if folds < 2:
         raise BadInputError("--folds must be at least 2")
+    earlier = earlier_tables(compare) if compare is not None else None  # a bad directory fails before any fold
     start = time.perf_counter()
     result = run(
         data,
@@ -445,9 +446,9 @@ def evaluate(data: Path, results: Path, json_out: Path | None, iterations: int, 
             "training part. Thesis: the extended Cornell set (1035 images, 280 objects). Values are fractions.",
         ],
     }
-    paths = write(result, results, meta)
+    paths = write(result, results, meta, earlier)
     if json_out is not None:
-        atomic_write_json(json_out, {**{k: v for k, v in meta.items() if k != "preamble"}, **tables(result)})
+        atomic_write_json(json_out, {**{k: v for k, v in meta.items() if k != "preamble"}, **tables(result, earlier)})
     console.print("wrote " + ", ".join(str(p) for p in paths))
     return result
 

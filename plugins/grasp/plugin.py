@@ -242,6 +242,9 @@ class GraspTask(Task):
                 typer.Option(help="Detectors (repeatable): lenz2016 (the thesis's rows, always), grconvnet (its row)."),
             ] = None,
             network_iterations: Annotated[int, typer.Option(help="grconvnet: Adam steps a fold.")] = 2000,
+            compare: Annotated[
+                Path | None, typer.Option(help="A directory of earlier grasp-*.json tables to show beside.")
+            ] = None,
         ) -> None:
             """Reproduce Tables 2.1-2.3 (recognition, modalities, detection) by cross-validation."""
             from dlrobo_grasp.commands import evaluate as run_eval  # noqa: PLC0415
@@ -250,7 +253,7 @@ class GraspTask(Task):
             if chosen - {"lenz2016", "grconvnet"}:
                 raise BadInputError(f"grasp eval trains lenz2016 and grconvnet per fold, not {sorted(chosen)}")
             steps = network_iterations if "grconvnet" in chosen else 0
-            run_eval(data, results, json_out, iterations, folds, max_images, work, Pool(workers, ray), steps)
+            run_eval(data, results, json_out, iterations, folds, max_images, work, Pool(workers, ray), steps, compare)
 
         @app.command("bench")
         def bench(

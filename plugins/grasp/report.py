@@ -3,10 +3,12 @@ the thesis's numbers beside ours, detection pictures (Figs 2.11, 2.12) and learn
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
 
+from dlrobo.errors import BadInputError
 from dlrobo.files import atomic_write_bytes, atomic_write_json, figure_png
 from dlrobo_grasp.evaluate import GR_ROW, POINT_PX, THESIS_DETECTION, THESIS_MODALITIES, THESIS_RECOGNITION
 from dlrobo_grasp.features import CHANNELS, PATCH
@@ -31,7 +33,40 @@ THESIS_ROBOT = (
 )
 
 
-def tables(result: dict) -> dict[str, list[dict]]:
+#: what an earlier run's rows show beside ours (`--compare`)
+EARLIER_KEYS = {"recognition": ("accuracy",), "modalities": ("accuracy",),
+                "detection": ("image_rect", "object_rect", "image_trial", "object_trial")}  # fmt: skip
+
+
+def earlier_tables(folder: Path) -> dict:
+    """The three tables of an earlier `grasp eval` (FOLDER/grasp-{recognition,modalities,detection}.json):
+    per table the file, the object set its data were drawn from (tables from before there were object sets
+    come from the primitive library), its images and each row's EARLIER_KEYS."""
+    out = {}
+    for table, keys in EARLIER_KEYS.items():
+        path = Path(folder) / f"grasp-{table}.json"
+        try:
+            doc = json.loads(path.read_text())
+            rows = {r["name"]: {k: r[k] for k in keys if k in r} for r in doc["rows"]}
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise BadInputError(f"--compare: {path} is not a table of `grasp eval` ({exc})") from None
+        out[table] = {"file": str(path), "object_set": doc.get("object_set", "primitives"),
+                      "images": doc.get("images"), "rows": rows}  # fmt: skip
+    return out
+
+
+def tables(result: dict, earlier: dict | None = None) -> dict[str, list[dict]]:
+    """The three tables' rows; with `earlier` (`earlier_tables`), each row that the earlier run has too
+    carries its figures under "earlier"."""
+    out = _tables(result)
+    for table in EARLIER_KEYS:
+        for row in out[table] if earlier else ():
+            if row["name"] in earlier[table]["rows"]:
+                row["earlier"] = earlier[table]["rows"][row["name"]]
+    return out
+
+
+def _tables(result: dict) -> dict[str, list[dict]]:
     rec, det = result["recognition"], result["detection"]
 
     def mean(values):
@@ -95,10 +130,21 @@ def paired_difference(a: np.ndarray, b: np.ndarray, rng: np.random.Generator, re
     return {"difference": float(diff.mean()), "ci95": [float(low), float(high)], "images": int(diff.size)}
 
 
-def _md_accuracy(title: str, rows: list[dict], meta: dict) -> str:
-    lines = [f"# {title}", "", *meta["preamble"], "", "| row | ours | thesis |", "|---|---|---|"]
-    lines += [f"| {r['name']} | {r['accuracy']:.3f} | {r['thesis']:.3f} |" for r in rows]
+def _md_accuracy(title: str, rows: list[dict], meta: dict, earlier: dict | None = None) -> str:
+    lines = [f"# {title}", "", *meta["preamble"], *_md_earlier(earlier), ""]
+    extra = f" {earlier['object_set']} |" if earlier else ""
+    lines += [f"| row | ours | thesis |{extra}", "|---|---|---|" + ("---|" if earlier else "")]
+    for r in rows:
+        before = f" {r['earlier']['accuracy']:.3f} |" if "earlier" in r else " - |" if earlier else ""
+        lines.append(f"| {r['name']} | {r['accuracy']:.3f} | {r['thesis']:.3f} |{before}")
     return "\n".join(lines) + "\n"
+
+
+def _md_earlier(earlier: dict | None) -> list[str]:
+    if not earlier:
+        return []
+    return [f"Last column: the same command's figures on the {earlier['object_set']} object set "
+            f"({earlier['images']} images; {earlier['file']})."]  # fmt: skip
 
 
 def _md_comparisons(rows: list[dict], thesis: dict) -> list[str]:
@@ -127,11 +173,12 @@ def _md_comparisons(rows: list[dict], thesis: dict) -> list[str]:
     return lines
 
 
-def _md_detection(rows: list[dict], meta: dict, ordering: list[dict] | None = None) -> str:
+def _md_detection(rows: list[dict], meta: dict, ordering: list[dict] | None = None, earlier: dict | None = None) -> str:
     lines = [
         "# Grasp detection (thesis Table 2.3)",
         "",
         *meta["preamble"],
+        *_md_earlier(earlier),
         f"Point metric: centre within {POINT_PX:.0f} px of a positive rectangle's centre. Rectangle metric: IoU > 0.25",
         "(shapely polygons) with an angle difference under 30 deg (wrap-safe). Each cell: ours / thesis.",
         "",
@@ -144,12 +191,17 @@ def _md_detection(rows: list[dict], meta: dict, ordering: list[dict] | None = No
         ]
     header = ["image-wise point", "image-wise rect", "object-wise point", "object-wise rect"]
     header += [m.replace("_", "-wise ") for m in trials]
+    if earlier:
+        header.append(f"{earlier['object_set']}: image / object rect, image / object trial")
     lines += ["", "| row | " + " | ".join(header) + " |", "|---" * (len(header) + 1) + "|"]
     for r in rows:
         other = r.get("reported") or {}
         cells = [f"{r[m]:.3f} / " + (f"{r['thesis'][m]:.3f}" if r["thesis"] else (f"({other[m]:.3f})" if m in other
                  else "-")) for m in METRICS]  # fmt: skip
         cells += [f"{r[m]:.3f}" if m in r else "-" for m in trials]
+        if earlier:
+            before = r.get("earlier", {})
+            cells.append(" / ".join(f"{before[k]:.3f}" if k in before else "-" for k in EARLIER_KEYS["detection"]))
         lines.append(f"| {r['name']} | " + " | ".join(cells) + " |")
     if ordering:
         lines += _md_comparisons(ordering, {r["name"]: r["thesis"] for r in rows})
@@ -228,21 +280,31 @@ def detections_png(examples: list) -> bytes:
     return figure_png(fig)
 
 
-def write(result: dict, results: Path, meta: dict) -> list[Path]:
+def write(result: dict, results: Path, meta: dict, earlier: dict | None = None) -> list[Path]:
+    """The tables (with an earlier run's figures beside, `earlier_tables`) and figures into `results`."""
     results = Path(results)
-    t = tables(result)
+    t = tables(result, earlier)
     base = {k: v for k, v in meta.items() if k != "preamble"}
+
+    def head(table: str) -> dict:
+        if not earlier:
+            return base
+        return {**base, "earlier": {k: earlier[table][k] for k in ("file", "object_set", "images")}}
+
+    e = earlier or {}
     paths = [
-        atomic_write_json(results / "grasp-recognition.json", {**base, "rows": t["recognition"]}),
-        atomic_write_json(results / "grasp-modalities.json", {**base, "rows": t["modalities"]}),
+        atomic_write_json(results / "grasp-recognition.json", {**head("recognition"), "rows": t["recognition"]}),
+        atomic_write_json(results / "grasp-modalities.json", {**head("modalities"), "rows": t["modalities"]}),
         atomic_write_json(results / "grasp-detection.json",
-                          {**base, "rows": t["detection"], "comparisons": t["comparisons"]}),
+                          {**head("detection"), "rows": t["detection"], "comparisons": t["comparisons"]}),
         atomic_write_bytes(results / "grasp-recognition.md",
-                           _md_accuracy("Grasp recognition (thesis Table 2.1)", t["recognition"], meta).encode()),
+                           _md_accuracy("Grasp recognition (thesis Table 2.1)", t["recognition"], meta,
+                                        e.get("recognition")).encode()),
         atomic_write_bytes(results / "grasp-modalities.md",
-                           _md_accuracy("Recognition by modality (thesis Table 2.2)", t["modalities"], meta).encode()),
+                           _md_accuracy("Recognition by modality (thesis Table 2.2)", t["modalities"], meta,
+                                        e.get("modalities")).encode()),
         atomic_write_bytes(results / "grasp-detection.md",
-                           _md_detection(t["detection"], meta, t["comparisons"]).encode()),
+                           _md_detection(t["detection"], meta, t["comparisons"], e.get("detection")).encode()),
         atomic_write_bytes(results / "grasp-detections.png", detections_png(result["examples"])),
         atomic_write_bytes(results / "grasp-features.png", features_png(result["features"])),
     ]  # fmt: skip
