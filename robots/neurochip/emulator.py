@@ -9,20 +9,24 @@ Each tick t, for every neuron i (integer arithmetic throughout):
 Input axons are rate coded (eq. 4.2) with a deterministic integer phase accumulator: an axon with
 rate q / Q spikes exactly q times in every Q ticks, evenly spread. Spike delivery is event driven
 (only the fan-out of the axons and neurons that spiked is touched). Axons with one target (a feature
-axon of one psi unit) are kept apart, ordered by their target, with their phase, step, target and weight
-side by side, and add `weight * spike` without a branch; integer sums do not depend on the order, so
-this changes no potential. Inputs are added to the potentials themselves, so the neuron update (leak,
-threshold, reset or floor, as a product rather than a select, which vectorises) reads and writes one
-32-bit word per neuron; the chip check bounds a potential plus one tick's input within 32 bits. The
-neurons that fired are listed eight flags at a time (a quiet word costs one test), and spike counts
-are kept from that list. A parallel loop was slower on 2 cores: the per-tick thread hand-off costs more
-than it saves.
+axon of one psi unit) are kept apart as a grid of steps and weights (`_Programme`), and add
+`weight * spike` without a branch; integer sums do not depend on the order, so this changes no
+potential. What the chip derives from a network (the checks, that layout) is kept for the next run of
+the same network object, as a chip is programmed once and then fed new inputs. Inputs are added to
+the potentials themselves, so the neuron update (leak, threshold, reset or floor, as a product rather
+than a select, which vectorises) reads and writes one 32-bit word per neuron; the chip check bounds a
+potential plus one tick's input within 32 bits. The neurons that fired are listed eight flags at a
+time (a quiet word costs one test), and spike counts are kept from that list. A parallel loop over one
+tick's neurons was slower on 2 cores: the per-tick thread hand-off costs more than it saves. A network
+that falls into independent parts (no synapse between them) instead runs as two halves, each on a
+thread for the whole run (`_parts`).
 
 Energy model: every spike (neuron or input axon) costs `pj_per_spike` (45 pJ on the cited chip).
 """
 
 from __future__ import annotations
 
+import threading
 import weakref
 from dataclasses import dataclass
 from functools import lru_cache
@@ -313,10 +317,16 @@ class _Programme:
 
 
 _PROGRAMMES: dict = {}  # (id of the network, spec): (a weak reference to it, its programme)
+_PROGRAMMES_LOCK = threading.Lock()  # the halves of a network are loaded from two threads at once
 
 
 def _programme(net: SpikingNetwork, spec: ChipSpec) -> _Programme:
     """`net`'s programme on a chip of `spec` (made once)."""
+    with _PROGRAMMES_LOCK:
+        return _load(net, spec)
+
+
+def _load(net: SpikingNetwork, spec: ChipSpec) -> _Programme:
     key = (id(net), spec)
     held = _PROGRAMMES.get(key)
     if held is not None and held[0]() is net:
