@@ -91,12 +91,19 @@ def region_features(rgb: np.ndarray) -> np.ndarray:
     grid = RegionGrid.of(*rgb.shape[:2])
     rgb = rgb[: grid.rows * CELL, : grid.cols * CELL]
     grey = _grey(rgb)
-    half = cv2.pyrDown(grey)  # blurred and halved: the same kernels there are the coarser scale
-    jobs = [(grey, k) for k in _gabor_kernels()] + [(half, k) for k in _gabor_kernels()] + list(DOG_SCALES)
+    jobs = _filter_jobs(grey)
     colour = _pool().submit(_colour_features, rgb, grey, grid)  # the longest jobs first: they share out best
-    filters = [_pool().submit(_filter_statistics, grey, jobs[k], grid) for k in (13, 12, *range(12))]
-    out = dict(zip((13, 12, *range(12)), (f.result() for f in filters), strict=True))
-    return np.stack([stat for k in range(len(jobs)) for stat in out[k]] + colour.result(), axis=-1).astype(np.float32)
+    gabors = GABOR_SCALES * ORIENTATIONS
+    done = {k: _pool().submit(_filter_statistics, grey, jobs[k], grid) for k in [*range(gabors, len(jobs)),
+                                                                                 *range(gabors)]}  # fmt: skip
+    stats = [stat for k in range(len(jobs)) for stat in done[k].result()]
+    return np.stack(stats + colour.result(), axis=-1).astype(np.float32)
+
+
+def _filter_jobs(grey: np.ndarray) -> list[tuple]:
+    """The 14 filters as (image, Gabor kernel) or (sigma, sigma) of a DoG on `grey`."""
+    half = cv2.pyrDown(grey)  # blurred and halved: the same kernels there are the coarser scale
+    return [(grey, k) for k in _gabor_kernels()] + [(half, k) for k in _gabor_kernels()] + list(DOG_SCALES)
 
 
 @lru_cache(maxsize=1)
@@ -116,12 +123,12 @@ def _grey(rgb: np.ndarray) -> np.ndarray:
     return _unit(cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY))
 
 
-def _response(grey: np.ndarray, job) -> np.ndarray:
-    """One filter's response: a Gabor kernel on the image or the half-size image, or a DoG's two sigmas."""
-    image, kernel = job
-    if isinstance(kernel, np.ndarray):
-        return cv2.filter2D(image, cv2.CV_32F, kernel)
-    return cv2.GaussianBlur(grey, (0, 0), image) - cv2.GaussianBlur(grey, (0, 0), kernel)
+def _response(grey: np.ndarray, job: tuple) -> np.ndarray:
+    """One filter's response (a job of `_filter_jobs`)."""
+    first, second = job
+    if isinstance(second, np.ndarray):  # a Gabor kernel on the image or the half-size image
+        return cv2.filter2D(first, cv2.CV_32F, second)
+    return cv2.GaussianBlur(grey, (0, 0), first) - cv2.GaussianBlur(grey, (0, 0), second)
 
 
 def _filter_statistics(grey: np.ndarray, job, grid: RegionGrid) -> list[np.ndarray]:
@@ -153,9 +160,7 @@ def _colour_features(rgb: np.ndarray, grey: np.ndarray, grid: RegionGrid) -> lis
 def filter_responses(rgb: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
     """The grey image of a grid-cropped uint8 image and its 14 filter responses (module docstring)."""
     grey = _grey(rgb)
-    half = cv2.pyrDown(grey)
-    jobs = [(grey, k) for k in _gabor_kernels()] + [(half, k) for k in _gabor_kernels()] + list(DOG_SCALES)
-    return grey, [_response(grey, job) for job in jobs]
+    return grey, [_response(grey, job) for job in _filter_jobs(grey)]
 
 
 @lru_cache(maxsize=1)
