@@ -33,6 +33,23 @@ def test_feature_layout_and_names():
     assert f.dtype == np.float32 and np.all(np.isfinite(f))
 
 
+def test_features_on_the_thread_pool_are_those_of_one_thread():
+    from dlrobo_avoid import features
+
+    rgb = np.random.default_rng(0).integers(0, 256, (80, 96, 3), dtype=np.uint8)
+    grid = features.RegionGrid.of(80, 96)
+    grey = features._grey(rgb)
+    serial = [s for job in features._filter_jobs(grey) for s in features._filter_statistics(grey, job, grid)]
+    serial = np.stack(serial + features._colour_features(rgb, grey, grid), axis=-1).astype(np.float32)
+    assert np.array_equal(region_features(rgb), serial)  # bit for bit, whatever the jobs' order
+    assert np.array_equal(
+        serial[..., :7],
+        np.stack(  # the pool's first filter is the plain Gabor of eq. 4.x
+            features._filter_statistics(grey, (grey, features._gabor_kernels()[0]), grid), axis=-1
+        ),
+    )
+
+
 def test_gabor_orientation_responds_to_the_matching_edges():
     names = feature_names()
     at = {n: i for i, n in enumerate(names)}
