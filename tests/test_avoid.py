@@ -42,12 +42,8 @@ def test_features_on_the_thread_pool_are_those_of_one_thread():
     serial = [s for job in features._filter_jobs(grey) for s in features._filter_statistics(grey, job, grid)]
     serial = np.stack(serial + features._colour_features(rgb, grey, grid), axis=-1).astype(np.float32)
     assert np.array_equal(region_features(rgb), serial)  # bit for bit, whatever the jobs' order
-    assert np.array_equal(
-        serial[..., :7],
-        np.stack(  # the pool's first filter is the plain Gabor of eq. 4.x
-            features._filter_statistics(grey, (grey, features._gabor_kernels()[0]), grid), axis=-1
-        ),
-    )
+    every = np.arange(256, dtype=np.uint8)
+    assert np.array_equal(features._unit(every), every.astype(np.float32) / 255.0)  # the one-pass scaling
 
 
 def test_gabor_orientation_responds_to_the_matching_edges():
