@@ -275,6 +275,8 @@ class CutResult:
     through: bool  # the item is severed
     depth_m: float  # how deep the item is cut (the knife's vertical travel through it)
     rate_cm_s: float  # depth_m / seconds
+    #: real clock: the optimiser's iterations per second over the time it optimises (from the first full
+    #: history, 0.79 s into the cut, to the end; before that it has nothing to work on and waits)
     optimiser_hz: float | None = None
     missed_deadlines: int = 0
     p99_period_error_ms: float | None = None  # real clock: the 99th percentile of |period - 1 ms|
@@ -418,11 +420,15 @@ class ControlLoop:
                 i = min(max(sample + 1 - plan_start[0], 0), HORIZON - 1)
                 return np.array([plan[i, 0], y_hold(s.pose.position[1], s.velocity[1]), plan[i, 2]])
 
+            first_full = [None]  # when the first full history went out: the optimiser's work starts
+
             def publish(sample: int, history: np.ndarray) -> None:
                 with lock:
                     shared.history[:] = history
                     shared.words[_SAMPLE] = sample
                     shared.words[_ITERS_ON_SAMPLE] = 0
+                if sample == HISTORY - 1:
+                    first_full[0] = time.perf_counter()
                 if clock == "lockstep" and sample >= HISTORY - 1:
                     while not retreat and not _ended(proc):  # a dead optimiser is the fallback's (command)
                         with lock:
@@ -430,17 +436,17 @@ class ControlLoop:
                                 return
                         time.sleep(2e-5)
 
-            t0 = time.perf_counter()
             done = lambda: bool(retreat) and retreat[0].clear  # noqa: E731
             result = self._run("DeepMPC", material, command, publish, realtime=clock == "real", done=done)
-            wall = time.perf_counter() - t0
+            ended = time.perf_counter()
             if retreat:
                 result.fault = (f"the optimisation process died at {self.fault_detected[0]:.3f} s; the knife was "
                                 "held and lifted clear")  # fmt: skip
             with lock:
                 shared.words[_STOP] = 1.0
                 iterations = shared.words[_ITERS_TOTAL]
-            result.optimiser_hz = float(iterations / wall) if clock == "real" else None
+            if clock == "real" and first_full[0] is not None:
+                result.optimiser_hz = float(iterations / max(ended - first_full[0], 1e-9))
             return result
         finally:
             try:

@@ -316,8 +316,8 @@ def markdown(table: dict, command: str) -> str:
             "## Real time (`--clock real`, one nominal potato; a benchmark: the machine must be idle)",
             "",
             f"- The optimiser free-running beside the 1 kHz loop: {r['optimiser_hz']:.0f} AdaGrad iterations/s "
-            f"(thesis ~1.2 kHz); capped at {cap['iterations_per_sample']} a 10 ms sample as in the table: "
-            f"{cap['optimiser_hz']:.0f}/s.",
+            f"(thesis ~1.2 kHz) over the time it optimises, from the first full 0.79 s history on; capped at "
+            f"{cap['iterations_per_sample']} a 10 ms sample as in the table: {cap['optimiser_hz']:.0f}/s.",
             f"- The control loop over {r['seconds']:.2f} s: {r['missed_deadlines']} missed deadlines, p99 period error "
             f"{r['p99_period_error_ms']:.3f} ms; a bare 1 kHz loop of the same length in the same run: "
             f"{r['bare_loop_missed_deadlines']} missed, p99 {r['bare_loop_p99_period_error_ms']:.3f} ms.",
