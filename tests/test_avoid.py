@@ -46,6 +46,43 @@ def test_features_on_the_thread_pool_are_those_of_one_thread():
     assert np.array_equal(features._unit(every), every.astype(np.float32) / 255.0)  # the one-pass scaling
 
 
+def _features_and_chip_in_a_child(rgb, out):
+    from dlrobo_neurochip.emulator import ChipSpec, run_network
+
+    net = _two_halves()
+    run = run_network(net, np.full(net.n_axons, 0.5), 20, spec=ChipSpec(cardinality=8))
+    out.put((region_features(rgb).sum(), int(run.neuron_spikes)))
+
+
+def _two_halves():
+    import scipy.sparse as sp
+
+    from dlrobo.spiking import SpikingNetwork
+    from dlrobo_neurochip import emulator
+
+    n = emulator.PARALLEL_MIN_NEURONS  # two independent halves: the chip runs them on its two threads
+    weights = sp.hstack([sp.eye(n, format="csc") * 40, sp.csc_matrix((n, n))]).tocsc()
+    return SpikingNetwork(n, np.full(n, 50), np.zeros(n, int), weights.astype(np.int64), floor=np.zeros(n))
+
+
+def test_a_forked_child_computes_with_fresh_pools():
+    import multiprocessing as mp
+
+    from dlrobo_neurochip.emulator import ChipSpec, run_network
+
+    rgb = np.random.default_rng(1).integers(0, 256, (80, 96, 3), dtype=np.uint8)
+    net = _two_halves()
+    here = (region_features(rgb).sum(), int(run_network(net, np.full(net.n_axons, 0.5), 20,
+                                                        spec=ChipSpec(cardinality=8)).neuron_spikes))  # fmt: skip
+    ctx = mp.get_context("fork")  # after the pools' threads exist in this process
+    out = ctx.Queue()
+    child = ctx.Process(target=_features_and_chip_in_a_child, args=(rgb, out))
+    child.start()
+    child.join(timeout=120)
+    assert child.exitcode == 0, "the child hung or failed"
+    assert out.get(timeout=5) == here
+
+
 def test_gabor_orientation_responds_to_the_matching_edges():
     names = feature_names()
     at = {n: i for i, n in enumerate(names)}

@@ -12,6 +12,7 @@ sine), saturation and value, and the grey level's mean and deviation over the 5x
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -111,6 +112,9 @@ def _pool():
     from concurrent.futures import ThreadPoolExecutor  # noqa: PLC0415
 
     return ThreadPoolExecutor(max_workers=2, thread_name_prefix="features")
+
+
+os.register_at_fork(after_in_child=_pool.cache_clear)  # a forked child has none of the pool's threads
 
 
 def _unit(img: np.ndarray) -> np.ndarray:

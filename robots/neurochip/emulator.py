@@ -26,6 +26,7 @@ Energy model: every spike (neuron or input axon) costs `pj_per_spike` (45 pJ on 
 
 from __future__ import annotations
 
+import os
 import threading
 import weakref
 from dataclasses import dataclass
@@ -388,6 +389,16 @@ def _threads():
     from concurrent.futures import ThreadPoolExecutor  # noqa: PLC0415
 
     return ThreadPoolExecutor(max_workers=2, thread_name_prefix="chip")
+
+
+def _after_fork() -> None:
+    """A forked child has none of the pool's threads, and the lock may have been held by one of them."""
+    global _PROGRAMMES_LOCK
+    _threads.cache_clear()
+    _PROGRAMMES_LOCK = threading.Lock()
+
+
+os.register_at_fork(after_in_child=_after_fork)
 
 
 def _one_target_grid(targets: np.ndarray, n_neurons: int) -> tuple[np.ndarray, tuple[int, int], np.ndarray]:
