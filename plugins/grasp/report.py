@@ -59,8 +59,8 @@ def tables(result: dict, earlier: dict | None = None) -> dict[str, list[dict]]:
     """The three tables' rows; with `earlier` (`earlier_tables`), each row that the earlier run has too
     carries its figures under "earlier"."""
     out = _tables(result)
-    for table in EARLIER_KEYS:
-        for row in out[table] if earlier else ():
+    for table in EARLIER_KEYS if earlier else ():
+        for row in out[table]:
             if row["name"] in earlier[table]["rows"]:
                 row["earlier"] = earlier[table]["rows"][row["name"]]
     return out

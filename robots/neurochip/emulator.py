@@ -419,6 +419,11 @@ def _one_target_grid(targets: np.ndarray, n_neurons: int) -> tuple[np.ndarray, t
     return slot, (1, n), targets[order]
 
 
+def _spikes_of(steps: np.ndarray, ticks: int) -> int:
+    """All spikes of axons with these phase steps over `ticks`, phases from zero: (ticks * q) // Q each."""
+    return int((ticks * np.asarray(steps, np.int64) // RATE_RESOLUTION).sum())
+
+
 def run_network(
     net: SpikingNetwork,
     axon_rates: np.ndarray,
@@ -483,7 +488,7 @@ def run_network(
         (prog.rest, q[prog.rest]),
         dtype(1),
     )
-    single_spikes = int((ticks * q[prog.single].astype(np.int64) // RATE_RESOLUTION).sum())  # one event each
+    single_spikes = _spikes_of(q[prog.single], ticks)  # one synaptic event each
     axon_spikes, events = int(axon_spikes) + single_spikes, int(events) + single_spikes
     energy = (neuron_spikes + axon_spikes) * spec.pj_per_spike * 1e-12
     return SpikingRun(
@@ -508,8 +513,7 @@ def _run_parts(parts: list, silent: np.ndarray, net: SpikingNetwork, axon_rates:
     counts = np.zeros(net.n_neurons, np.int32)
     for (neurons, _, _), run in zip(parts, runs, strict=True):
         counts[neurons] = run.spike_counts
-    q = rates_to_phase_steps(axon_rates[silent])
-    silent = int((ticks * q // RATE_RESOLUTION).sum())  # spikes that reach no one
+    silent = _spikes_of(rates_to_phase_steps(axon_rates[silent]), ticks)  # spikes that reach no one
     neuron_spikes = sum(r.neuron_spikes for r in runs)
     axon_spikes = sum(r.axon_spikes for r in runs) + silent
     return SpikingRun(
