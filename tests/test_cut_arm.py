@@ -83,9 +83,13 @@ def test_the_point_mass_arm_stays_available_for_comparison():
         backend.close()
 
 
-def test_killing_the_optimiser_mid_cut_holds_the_knife_then_lifts_it_clear(pr2, monkeypatch):
+@pytest.mark.parametrize("inside_the_lock", [False, True])
+def test_killing_the_optimiser_mid_cut_holds_the_knife_then_lifts_it_clear(pr2, monkeypatch, inside_the_lock):
     """SIGKILL to the optimisation process: the control process notices within 20 ms, its stiffness
-    fallback holds the knife and lifts it clear of the item, and no command ever passes the force limit."""
+    fallback holds the knife and lifts it clear of the item, and no command ever passes the force limit.
+    Killed inside the shared lock, the optimiser leaves it taken for good (here the test takes it just
+    before the kill and keeps it): the control process must not wait on it."""
+    import multiprocessing as mp
     import os
     import signal
     import threading
@@ -105,6 +109,9 @@ def test_killing_the_optimiser_mid_cut_holds_the_knife_then_lifts_it_clear(pr2, 
         return done
 
     monkeypatch.setattr(pr2, "act", act_and_log)
+    spawn, locks = mp.get_context("spawn"), []
+    make_lock = spawn.Lock
+    monkeypatch.setattr(spawn, "Lock", lambda: locks.append(make_lock()) or locks[-1])
     loop = ControlLoop(pr2, max_seconds=6.0)
     killed = {}
 
@@ -112,6 +119,8 @@ def test_killing_the_optimiser_mid_cut_holds_the_knife_then_lifts_it_clear(pr2, 
         while loop.optimiser_pid is None:
             time.sleep(0.005)
         time.sleep(1.3)  # past the 0.8 s warm-up: DeepMPC is cutting
+        if inside_the_lock:
+            locks[0].acquire()  # never released: as the killed optimiser would leave it
         os.kill(loop.optimiser_pid, signal.SIGKILL)
         killed["at"] = time.perf_counter()
 

@@ -210,6 +210,22 @@ def _start_ignoring_ctrl_c(proc) -> None:
 
 PF_EXITING = 0x4  # Linux's task flag for a process that is being torn down
 LIVENESS_EVERY = 5  # control periods between two checks that the optimiser lives
+LOCK_POLL_S = 0.002  # how long one try for the shared lock waits before the other process is looked at
+
+
+@contextlib.contextmanager
+def _held(lock, alive):
+    """Holds `lock` and yields True, or yields False once `alive()` says the other process is gone: a
+    process killed inside the lock leaves it taken for good (SIGKILL runs no cleanup), so waiting on it
+    without looking would hang the survivor."""
+    while not lock.acquire(timeout=LOCK_POLL_S):
+        if not alive():
+            yield False
+            return
+    try:
+        yield True
+    finally:
+        lock.release()
 
 
 def _ended(proc) -> bool:
@@ -238,12 +254,13 @@ def optimise_forever(shm_name: str, lock, model_path: str, cost: dict, force_lim
     shared = Shared(shm_name)
     seen, total, fresh = -1, 0, 0
     parent = os.getppid()
+    alive = lambda: os.getppid() == parent  # noqa: E731  # an orphan (the control process was killed) stops
     try:
-        with lock:
-            shared.words[_READY] = 1.0
-        while os.getppid() == parent:  # an orphan (the control process was killed) stops
-            with lock:
-                if shared.words[_STOP]:
+        with _held(lock, alive) as ok:
+            shared.words[_READY] = 1.0 if ok else 0.0
+        while alive():
+            with _held(lock, alive) as ok:
+                if not ok or shared.words[_STOP]:
                     break
                 sample = int(shared.words[_SAMPLE])
                 history = shared.history.copy()
@@ -257,8 +274,8 @@ def optimise_forever(shm_name: str, lock, model_path: str, cost: dict, force_lim
                 seen, fresh = sample, 0
             opt.iterate()
             fresh, total = fresh + 1, total + 1
-            with lock:
-                if int(shared.words[_SAMPLE]) == seen:  # still the newest sample: publish
+            with _held(lock, alive) as ok:
+                if ok and int(shared.words[_SAMPLE]) == seen:  # still the newest sample: publish
                     shared.plan[:] = opt.plan
                     shared.words[_PLAN_START] = seen + 1
                     shared.words[_ITERS_ON_SAMPLE] = fresh
@@ -388,9 +405,10 @@ class ControlLoop:
         shared.words[_LIMIT] = iterations_per_sample  # real: at most this many per sample; lockstep: exactly
         try:
             _start_ignoring_ctrl_c(proc)
+            alive = lambda: not _ended(proc)  # noqa: E731
             while True:  # the optimiser has loaded its model
-                with lock:
-                    if shared.words[_READY]:
+                with _held(lock, alive) as ok:
+                    if ok and shared.words[_READY]:
                         break
                 if not proc.is_alive():
                     raise RuntimeError("the DeepMPC optimisation process died while loading the model")
@@ -404,35 +422,43 @@ class ControlLoop:
             plan_start = [0]
             retreat: list[Retreat] = []  # the fallback, once the optimiser has died
 
+            def fall_back(k: int, s) -> None:
+                retreat.append(Retreat(s.pose.position, z_start + RETREAT_CLEARANCE_M, self.period))
+                self.fault_detected = (k * self.period, time.perf_counter())
+
             def command(k: int, s) -> np.ndarray:
                 if not retreat and k % LIVENESS_EVERY == 0 and _ended(proc):
-                    retreat.append(Retreat(s.pose.position, z_start + RETREAT_CLEARANCE_M, self.period))
-                    self.fault_detected = (k * self.period, time.perf_counter())
+                    fall_back(k, s)
+                sample = k // self.per_sample
+                if not retreat and sample >= warm_samples and k % self.per_sample == 0:  # the newest plan
+                    with _held(lock, alive) as ok:
+                        if ok:
+                            plan[:] = shared.plan
+                            plan_start[0] = int(shared.words[_PLAN_START])
+                    if not ok:  # it died holding the lock
+                        fall_back(k, s)
                 if retreat:
                     return retreat[0](s.pose.position, s.velocity)
-                sample = k // self.per_sample
                 if sample < warm_samples:
                     return start(s.pose.position, s.velocity)
-                if k % self.per_sample == 0:  # read the newest plan once per sample
-                    with lock:
-                        plan[:] = shared.plan
-                        plan_start[0] = int(shared.words[_PLAN_START])
                 i = min(max(sample + 1 - plan_start[0], 0), HORIZON - 1)
                 return np.array([plan[i, 0], y_hold(s.pose.position[1], s.velocity[1]), plan[i, 2]])
 
             first_full = [None]  # when the first full history went out: the optimiser's work starts
 
             def publish(sample: int, history: np.ndarray) -> None:
-                with lock:
+                with _held(lock, alive) as ok:
+                    if not ok:  # dead: the command falls back at its next look
+                        return
                     shared.history[:] = history
                     shared.words[_SAMPLE] = sample
                     shared.words[_ITERS_ON_SAMPLE] = 0
                 if sample == HISTORY - 1:
                     first_full[0] = time.perf_counter()
                 if clock == "lockstep" and sample >= HISTORY - 1:
-                    while not retreat and not _ended(proc):  # a dead optimiser is the fallback's (command)
-                        with lock:
-                            if shared.words[_ITERS_ON_SAMPLE] >= iterations_per_sample:
+                    while not retreat and alive():  # a dead optimiser is the fallback's (command)
+                        with _held(lock, alive) as ok:
+                            if not ok or shared.words[_ITERS_ON_SAMPLE] >= iterations_per_sample:
                                 return
                         time.sleep(2e-5)
 
@@ -442,7 +468,7 @@ class ControlLoop:
             if retreat:
                 result.fault = (f"the optimisation process died at {self.fault_detected[0]:.3f} s; the knife was "
                                 "held and lifted clear")  # fmt: skip
-            with lock:
+            with _held(lock, alive):  # one aligned word each: read whole even without the lock
                 shared.words[_STOP] = 1.0
                 iterations = shared.words[_ITERS_TOTAL]
             if clock == "real" and first_full[0] is not None:
