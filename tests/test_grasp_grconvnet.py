@@ -148,6 +148,12 @@ def test_the_shipped_network_detects_through_the_cli(tmp_path):
     assert on_object[y, x]  # a peak on the object the search found
     bad = CliRunner().invoke(make_app(discover(env={})), [*args[:-4], "--score-map", str(tmp_path / "m.png")])
     assert bad.exit_code == 2 and "lenz2016" in bad.output
+    bench = tmp_path / "bench.json"
+    result = CliRunner().invoke(make_app(discover(env={})), ["grasp", "bench", "--detector", "grconvnet",
+                                                             "--repeats", "1", "--json", str(bench)])  # fmt: skip
+    assert result.exit_code == 0, result.output
+    figures = json.loads(bench.read_text())
+    assert figures["seconds_per_frame"] > 0.0 and figures["cascade_seconds_per_frame"] > 0.0  # both, one run
 
 
 def test_jacquard_grasps_round_trip_with_the_angle_convention(tmp_path):
