@@ -257,7 +257,8 @@ def optimise_forever(shm_name: str, lock, model_path: str, cost: dict, force_lim
     alive = lambda: os.getppid() == parent  # noqa: E731  # an orphan (the control process was killed) stops
     try:
         with _held(lock, alive) as ok:
-            shared.words[_READY] = 1.0 if ok else 0.0
+            if ok:
+                shared.words[_READY] = 1.0
         while alive():
             with _held(lock, alive) as ok:
                 if not ok or shared.words[_STOP]:
