@@ -145,6 +145,49 @@ def test_two_process_lockstep_control_is_reproducible_and_within_the_limits(tmp_
     assert not a.through and a.depth_m > 0.0  # no experimenter's view: the knife's travel
 
 
+def test_the_real_time_thread_runs_at_fifo_priority_where_the_os_allows_and_is_restored(monkeypatch):
+    import os
+
+    from dlrobo_cut import mpc
+
+    before = os.sched_getscheduler(0), os.sched_getparam(0).sched_priority
+    with mpc.realtime_scheduling(10) as policy:
+        inside = os.sched_getscheduler(0), os.sched_getparam(0).sched_priority
+    assert (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) == before
+    if policy == "SCHED_FIFO 10":  # root or CAP_SYS_NICE, two cores or more (CI here)
+        assert inside == (os.SCHED_FIFO, 10)
+    else:
+        assert policy == "SCHED_OTHER" and inside == before
+    with mpc.realtime_scheduling(0) as policy:  # not asked
+        assert policy == "SCHED_OTHER" and os.sched_getscheduler(0) == before[0]
+
+    def refuse(*args):
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    with mpc.realtime_scheduling(10) as policy:  # refused: runs as the OS schedules it, no error
+        assert policy == "SCHED_OTHER" and os.sched_getscheduler(0) == before[0]
+    loop = mpc.bare_loop(0.05, 1e-3, priority=10)
+    assert loop["scheduling"] == "SCHED_OTHER" and loop["steps"] == 50
+
+
+def test_the_pacer_never_starts_a_step_early():
+    """Work that leaves less than the sleep's margin before the next step: the step waits for its time
+    (before, it started up to 0.2 ms early, which the period error showed)."""
+    import time
+
+    from dlrobo_cut.mpc import Pacer
+
+    pacer, period = Pacer(2e-3), 2e-3
+    for k in range(60):
+        pacer.wait(k)
+        end = time.perf_counter() + (k % 4) * 0.6e-3  # 0 .. 1.8 ms of work: never late, sometimes just short
+        while time.perf_counter() < end:
+            pass
+    due = pacer.t0 + period * np.arange(60)
+    assert np.all(np.array(pacer.starts) >= due)
+
+
 @pytest.fixture(scope="module")
 def app():
     return make_app()
@@ -192,6 +235,7 @@ def test_cut_rates_writes_the_table_beside_the_thesis(app, tmp_path):
     rt = table["realtime"]
     assert rt["optimiser_hz"] > rt["capped"]["optimiser_hz"] > 0  # free-running beats six steps a sample
     assert rt["missed_deadlines"] >= 0 and rt["bare_loop_missed_deadlines"] >= 0 and rt["p99_period_error_ms"] >= 0
+    assert rt["scheduling"] in ("SCHED_FIFO 50", "SCHED_OTHER")
     md = (tmp_path / "cut-control.md").read_text()
     assert "thesis" in md and "Before, on `" in md and "bare 1 kHz loop" in md
     assert (tmp_path / "cut-control.png").is_file()

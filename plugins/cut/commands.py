@@ -200,7 +200,7 @@ def station_experimenter(backend):
 
 def run(robot: str, material: str, knife: str, temperature: float | None, controller: str, model: Path,
         clock: str, iterations_per_sample: int, seconds: float, materials: Path | None, png: Path | None,
-        json_out: Path | None) -> dict:  # fmt: skip
+        json_out: Path | None, rt_priority: int) -> dict:  # fmt: skip
     """One cut on the robot: DeepMPC (two processes) or a stiffness controller."""
     from dlrobo_cut.collect import tune  # noqa: PLC0415
     from dlrobo_cut.controllers import FIXED  # noqa: PLC0415
@@ -216,7 +216,7 @@ def run(robot: str, material: str, knife: str, temperature: float | None, contro
         load_model(model)  # a missing or corrupt model is one clear error before anything starts
     backend = _cutting_backend(robot, materials)
     try:
-        loop = ControlLoop(backend, seconds)
+        loop = ControlLoop(backend, seconds, rt_priority=rt_priority)
         scene = {"material": material, "knife": knife, "temperature_c": temperature}
         if controller == "tuned":
             params = tune(backend, material, seconds)
@@ -263,8 +263,8 @@ def _plot_run(result, png: Path) -> None:
 
 
 def rates(robot: str, model: Path, materials: list[str] | None, trials: int, seed: int, seconds: float,
-          variety: bool, iterations_per_sample: int, results: Path, json_out: Path | None, realtime: bool = True,
-          compare: Path | None = None) -> dict:  # fmt: skip
+          variety: bool, iterations_per_sample: int, results: Path, json_out: Path | None, realtime: bool,
+          compare: Path | None, rt_priority: int) -> dict:  # fmt: skip
     from dlrobo_cut import rates as experiment  # noqa: PLC0415
     from dlrobo_cut.training import load_model  # noqa: PLC0415
 
@@ -281,7 +281,7 @@ def rates(robot: str, model: Path, materials: list[str] | None, trials: int, see
             raise BadInputError(f"unknown material(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
         table = experiment.measure(backend, model, chosen, trials, seed, seconds, variety,
                                    iterations_per_sample=iterations_per_sample, log=console.print,
-                                   realtime=realtime)  # fmt: skip
+                                   realtime=realtime, rt_priority=rt_priority)  # fmt: skip
     finally:
         backend.close()
     if earlier is not None:

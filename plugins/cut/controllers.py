@@ -15,6 +15,9 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 SAW_AMPLITUDE_M = 0.02
+#: SCHED_FIFO priority of the 1 kHz control thread on the real clock (1-99; 0: the OS's normal scheduling),
+#: as a robot's real-time control thread runs (dlrobo_cut.mpc.realtime_scheduling)
+RT_PRIORITY = 50
 MASS_KG = 2.0
 ZETA = 0.7
 KY_N_M = 800.0

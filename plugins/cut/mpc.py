@@ -20,7 +20,9 @@ The optimiser takes at most `iterations_per_sample` steps on each 10 ms sample: 
 model's errors more (docs/cut.md has the measurements behind the default). Two clocks: `real` paces the
 1 kHz loop to the wall clock and never waits for the optimiser (its rate and the control deadlines
 missed are reported); `lockstep` waits until the optimiser has taken exactly that many steps on each new
-sample before the control goes on, so a run is reproducible whatever else the machine is doing.
+sample before the control goes on, so a run is reproducible whatever else the machine is doing. On the
+real clock the control thread runs at real-time (SCHED_FIFO) priority where the OS allows it
+(`realtime_scheduling`), so a control step preempts the optimiser when it is due.
 
 Cost (eqs 3.15-3.17), positions in metres, the sawing range centred on the item (P_x* = 0), d_s its half
 width (2 cm: the 4 cm range of the data collection), lambda the margin:
@@ -35,6 +37,7 @@ import os
 import signal
 import threading
 import time
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass
 from multiprocessing import resource_tracker, shared_memory
 from typing import Any
@@ -45,7 +48,15 @@ from dlrobo.capabilities import CuttingExperimenter
 from dlrobo.errors import BadInputError
 from dlrobo.types import EndEffectorWrench
 from dlrobo_cut.collect import BOARD_REACHED_M, RATE_HZ
-from dlrobo_cut.controllers import FIXED, RETREAT_CLEARANCE_M, Retreat, StiffnessController, StiffnessParams, y_hold
+from dlrobo_cut.controllers import (
+    FIXED,
+    RETREAT_CLEARANCE_M,
+    RT_PRIORITY,
+    Retreat,
+    StiffnessController,
+    StiffnessParams,
+    y_hold,
+)
 from dlrobo_cut.data import FUTURE_BLOCKS, PAST_BLOCKS, B
 
 HISTORY = (PAST_BLOCKS + 1) * B  # samples: the anchor block and the 7 known blocks
@@ -298,6 +309,7 @@ class CutResult:
     optimiser_hz: float | None = None
     missed_deadlines: int = 0
     p99_period_error_ms: float | None = None  # real clock: the 99th percentile of |period - 1 ms|
+    scheduling: str | None = None  # real clock: the control thread's policy (`realtime_scheduling`)
     #: the rate from the hand-over on (DeepMPC's first 0.8 s are the stiffness warm-up; the same window for
     #: every controller), None when the cut ends before it or no experimenter's view is available
     rate_after_handover_cm_s: float | None = None
@@ -310,9 +322,35 @@ class CutResult:
         return {k: v for k, v in asdict(self).items() if k not in ("position", "force")}
 
 
+@contextlib.contextmanager
+def realtime_scheduling(priority: int = RT_PRIORITY) -> Iterator[str]:
+    """The calling thread at SCHED_FIFO `priority` while the block runs, as a robot's real-time control
+    thread is run: a control step that wakes then preempts the optimiser and every other normal task at
+    once. Yields the policy the block ran under: "SCHED_FIFO <priority>", or "SCHED_OTHER" where none was
+    asked for, the OS refuses (no CAP_SYS_NICE or RLIMIT_RTPRIO) or only one core is free to this process
+    (a FIFO thread that fell behind would starve it)."""
+    before, policy = None, "SCHED_OTHER"
+    if priority > 0 and hasattr(os, "sched_setscheduler") and len(os.sched_getaffinity(0)) > 1:
+        saved = os.sched_getscheduler(0), os.sched_getparam(0)
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+            before, policy = saved, f"SCHED_FIFO {priority}"
+        except OSError:  # not permitted: run as the OS schedules it
+            pass
+    try:
+        yield policy
+    finally:
+        if before is not None:
+            os.sched_setscheduler(0, *before)
+
+
+SPIN_S = 1e-4  # the last part of a wait is spent spinning: a sleep wakes up to ~0.1 ms late
+
+
 class Pacer:
-    """Paces a loop to the wall clock: `wait(k)` sleeps until step k is due. A step that starts more than
-    one period late is a missed deadline; every step's start is kept for the period error."""
+    """Paces a loop to the wall clock: `wait(k)` returns when step k is due, sleeping until SPIN_S before
+    and spinning the rest, so that a step never starts early. A step that starts more than one period late
+    is a missed deadline; every step's start is kept for the period error."""
 
     def __init__(self, period_s: float) -> None:
         self.period, self.t0, self.missed = period_s, None, 0
@@ -321,11 +359,14 @@ class Pacer:
     def wait(self, k: int) -> None:
         if self.t0 is None:
             self.t0 = time.perf_counter()
-        lag = self.t0 + k * self.period - time.perf_counter()
-        if lag > 2e-4:
-            time.sleep(lag)
+        due = self.t0 + k * self.period
+        lag = due - time.perf_counter()
+        if lag > SPIN_S:
+            time.sleep(lag - SPIN_S)
         elif lag < -self.period:
             self.missed += 1
+        while time.perf_counter() < due:
+            pass
         self.starts.append(time.perf_counter())
 
     def figures(self) -> dict:
@@ -334,12 +375,14 @@ class Pacer:
         return {"steps": len(self.starts), "missed_deadlines": self.missed, "p99_period_error_ms": p99}
 
 
-def bare_loop(seconds: float, period_s: float) -> dict:
-    """The same pacing with no work in the loop: what the machine's clock and scheduler allow."""
+def bare_loop(seconds: float, period_s: float, priority: int = RT_PRIORITY) -> dict:
+    """The same pacing with no work in the loop, under the same scheduling: what the machine's clock and
+    scheduler allow."""
     pacer = Pacer(period_s)
-    for k in range(round(seconds / period_s)):
-        pacer.wait(k)
-    return pacer.figures()
+    with realtime_scheduling(priority) as policy:
+        for k in range(round(seconds / period_s)):
+            pacer.wait(k)
+    return {**pacer.figures(), "scheduling": policy}
 
 
 def check_fit(card: dict, backend: Any) -> None:
@@ -366,8 +409,11 @@ def check_fit(card: dict, backend: Any) -> None:
 class ControlLoop:
     """The 1 kHz control process on a force-controlled backend (already reset with the item)."""
 
-    def __init__(self, backend: Any, max_seconds: float = 10.0, handover_s: float = 0.8) -> None:
+    def __init__(
+        self, backend: Any, max_seconds: float = 10.0, handover_s: float = 0.8, rt_priority: int = RT_PRIORITY
+    ) -> None:
         self.backend, self.max_seconds, self.handover_s = backend, max_seconds, handover_s
+        self.rt_priority = rt_priority  # of the control thread on the real clock (`realtime_scheduling`)
         self.period = float(backend.limits["control_period_s"])
         self.per_sample = max(1, round(1.0 / (RATE_HZ * self.period)))
         self.limit = float(backend.limits.get("force_limit_n", 30.0))
@@ -506,30 +552,31 @@ class ControlLoop:
         if publish is not None:
             publish(0, history)
         steps = int(round(self.max_seconds / self.period))
-        for k in range(steps):
-            if pacer is not None:
-                pacer.wait(k)
-            sent = backend.act(EndEffectorWrench(force=command(k, state)))
-            window += sent.force
-            state = backend.end_effector_state()
-            if (k + 1) % self.per_sample == 0:
-                positions.append(state.pose.position.copy())
-                forces.append(window / self.per_sample)
-                window = np.zeros(3)
-                history = np.roll(history, -1, axis=0)
-                history[-1] = np.concatenate([positions[-1], forces[-1]])
-                if progress is not None and len(positions) - 1 == handover_sample:
-                    handover = progress().cut_m
-                if progress is not None:  # judged by the item: a knife that slid off may lie on the board
-                    if progress().severed:
-                        severed = True
+        with realtime_scheduling(self.rt_priority if realtime else 0) as policy:
+            for k in range(steps):
+                if pacer is not None:
+                    pacer.wait(k)
+                sent = backend.act(EndEffectorWrench(force=command(k, state)))
+                window += sent.force
+                state = backend.end_effector_state()
+                if (k + 1) % self.per_sample == 0:
+                    positions.append(state.pose.position.copy())
+                    forces.append(window / self.per_sample)
+                    window = np.zeros(3)
+                    history = np.roll(history, -1, axis=0)
+                    history[-1] = np.concatenate([positions[-1], forces[-1]])
+                    if progress is not None and len(positions) - 1 == handover_sample:
+                        handover = progress().cut_m
+                    if progress is not None:  # judged by the item: a knife that slid off may lie on the board
+                        if progress().severed:
+                            severed = True
+                            break
+                    elif state.pose.position[2] <= BOARD_REACHED_M:
                         break
-                elif state.pose.position[2] <= BOARD_REACHED_M:
-                    break
-                if done is not None and done():
-                    break
-                if publish is not None:
-                    publish(len(positions) - 1, history)
+                    if done is not None and done():
+                        break
+                    if publish is not None:
+                        publish(len(positions) - 1, history)
         position = np.array(positions)
         seconds = (len(position) - 1) / RATE_HZ
         if progress is not None:
@@ -545,6 +592,7 @@ class ControlLoop:
             rate_cm_s=100.0 * depth / seconds if seconds > 0 else 0.0,
             missed_deadlines=pacer.missed if pacer else 0,
             p99_period_error_ms=pacer.figures()["p99_period_error_ms"] if pacer else None,
+            scheduling=policy if realtime else None,
             rate_after_handover_cm_s=None
             if handover is None or seconds <= self.handover_s
             else 100.0 * (depth - handover) / (seconds - self.handover_s),

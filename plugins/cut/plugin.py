@@ -1,6 +1,6 @@
 """dlrobo_cut: DeepMPC, deep predictive control for food cutting (thesis chapter 3).
 
-Only typer and the dlrobo core are imported here; torch loads inside the commands.
+Only typer, the dlrobo core and the controllers' constants are imported here; torch loads inside the commands.
 """
 
 from __future__ import annotations
@@ -15,11 +15,13 @@ import typer
 from dlrobo.compose import open_backend, registry_of
 from dlrobo.task import Task, finite
 from dlrobo.workers import RAY_HELP, Pool
+from dlrobo_cut.controllers import RT_PRIORITY
 
 ISSUE = 4
 MODELS = Path(__file__).resolve().parent / "models"
 SHIPPED_MODEL = MODELS / "deepmpc.safetensors"
 SAMPLE_CUT = MODELS / "sample_cut.npz"
+RT_HELP = "SCHED_FIFO priority of the 1 kHz control thread on the real clock (0: the OS's normal scheduling)."
 
 
 class Preset(StrEnum):
@@ -138,6 +140,7 @@ class CutTask(Task):
                 int, typer.Option(help="AdaGrad steps per 10 ms sample (real: at most; lockstep: exactly).")
             ] = 6,
             seconds: Annotated[float, typer.Option(parser=finite, help="Longest cut, s.")] = 10.0,
+            rt_priority: Annotated[int, typer.Option(min=0, max=99, help=RT_HELP)] = RT_PRIORITY,
             materials: Annotated[Path | None, typer.Option(help="TOML file of extra materials and knives.")] = None,
             png: Annotated[Path | None, typer.Option(help="Plot the cut (positions, forces).")] = None,
             json_out: Annotated[Path | None, typer.Option("--json", help="Write the result as JSON.")] = None,
@@ -147,7 +150,7 @@ class CutTask(Task):
             from dlrobo_cut import commands  # noqa: PLC0415
 
             r = commands.run(robot, material, knife, temperature, controller.value, model or SHIPPED_MODEL, clock.value,
-                             iterations_per_sample, seconds, materials, png, json_out)  # fmt: skip
+                             iterations_per_sample, seconds, materials, png, json_out, rt_priority)  # fmt: skip
             extra = f", optimiser {r['optimiser_hz']:.0f} Hz" if r.get("optimiser_hz") else ""
             missed = f", {r['missed_deadlines']} control deadlines missed" if clock == Clock.real else ""
             typer.echo(
@@ -172,6 +175,7 @@ class CutTask(Task):
             variety: Annotated[bool, typer.Option(help="Also warm/cold potatoes and other knives.")] = True,
             iterations_per_sample: Annotated[int, typer.Option(help="AdaGrad steps per 10 ms (lockstep).")] = 6,
             realtime: Annotated[bool, typer.Option(help="Also the real-time figures (idle machine).")] = True,
+            rt_priority: Annotated[int, typer.Option(min=0, max=99, help=RT_HELP)] = RT_PRIORITY,
             compare: Annotated[Path | None, typer.Option(help="An earlier cut-control.json to show beside.")] = None,
             results: Annotated[Path, typer.Option(help="Where the table and figure go.")] = Path("out/results"),
             json_out: Annotated[Path | None, typer.Option("--json", help="Also write the table as JSON here.")] = None,
@@ -181,6 +185,7 @@ class CutTask(Task):
             from dlrobo_cut import commands  # noqa: PLC0415
 
             commands.rates(robot, model or SHIPPED_MODEL, material, trials, seed, seconds, variety,
-                           iterations_per_sample, results, json_out, realtime=realtime, compare=compare)  # fmt: skip
+                           iterations_per_sample, results, json_out, realtime=realtime, compare=compare,
+                           rt_priority=rt_priority)  # fmt: skip
 
         return app

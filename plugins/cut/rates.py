@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from dlrobo.files import figure_png, write_results
-from dlrobo_cut.controllers import FIXED, StiffnessParams
+from dlrobo_cut.controllers import FIXED, RT_PRIORITY, StiffnessParams
 
 MATERIALS = ("butter", "tofu", "banana", "cheddar", "cucumber", "onion", "lemon", "potato", "carrot_thick", "apple")
 HARDEST = ("lemon", "potato", "carrot_thick", "apple")  # the four the thesis singles out
@@ -116,9 +116,10 @@ def realtime_figures(loop, model: Path, iterations_per_sample: int) -> dict:
     free = loop.deepmpc(str(model), "potato", clock="real", iterations_per_sample=1_000_000)
     backend.reset(material="potato")
     capped = loop.deepmpc(str(model), "potato", clock="real", iterations_per_sample=iterations_per_sample)
-    bare = bare_loop(free.seconds, loop.period)
+    bare = bare_loop(free.seconds, loop.period, loop.rt_priority)
     return {"optimiser_hz": free.optimiser_hz, "missed_deadlines": free.missed_deadlines,
             "p99_period_error_ms": free.p99_period_error_ms, "seconds": free.seconds, "rate_cm_s": free.rate_cm_s,
+            "scheduling": free.scheduling,
             "bare_loop_missed_deadlines": bare["missed_deadlines"],
             "bare_loop_p99_period_error_ms": bare["p99_period_error_ms"],
             "capped": {"iterations_per_sample": iterations_per_sample, "optimiser_hz": capped.optimiser_hz,
@@ -137,10 +138,11 @@ def measure(
     iterations_per_sample: int = 6,
     log: Callable[[str], None] = print,
     realtime: bool = True,
+    rt_priority: int = RT_PRIORITY,
 ) -> dict:
     from dlrobo_cut.mpc import ControlLoop  # noqa: PLC0415
 
-    loop = ControlLoop(backend, max_seconds)
+    loop = ControlLoop(backend, max_seconds, rt_priority=rt_priority)
     tuned: dict[str, StiffnessParams] = {}
     tuning: dict[str, dict] = {}
 
@@ -321,6 +323,8 @@ def markdown(table: dict, command: str) -> str:
             f"- The control loop over {r['seconds']:.2f} s: {r['missed_deadlines']} missed deadlines, p99 period error "
             f"{r['p99_period_error_ms']:.3f} ms; a bare 1 kHz loop of the same length in the same run: "
             f"{r['bare_loop_missed_deadlines']} missed, p99 {r['bare_loop_p99_period_error_ms']:.3f} ms.",
+            f"- Both loops' thread ran under {r.get('scheduling') or 'SCHED_OTHER'} (`--rt-priority`; SCHED_OTHER: "
+            "the OS's normal scheduling, where it refused or was not asked).",
         ]
     tuning = table.get("tuning") or {}
     lines += ["", f"Tuned stiffness (sec. 3.9's criterion: the fixed grid's fastest that severs every one of "
