@@ -223,18 +223,28 @@ def _median_time(fn, repeats: int) -> float:
     return median_seconds(fn, repeats)[0]
 
 
-def _numpy_lif_baseline(n: int, ticks: int) -> float:
-    """Neuron-steps per second of a plain numpy int32 loop of the same update, measured here and now."""
+def _numpy_lif_loop(n: int, ticks: int) -> None:
+    """The baseline: a plain numpy int32 loop of the same update."""
     z = np.zeros(n, np.int32)
     thr = np.full(n, 8, np.int32)
     leak = np.full(n, -1, np.int32)
-    start = time.perf_counter()
     for _ in range(ticks):
         z -= leak
         fired = z >= thr
         z[fired] = 0
         np.maximum(z, 0, out=z)
-    return n * ticks / (time.perf_counter() - start)
+
+
+def _alternated(fns, rounds: int) -> list[float]:
+    """Median seconds of each of `fns`, called in turn `rounds` times: both sides of a ratio see the same
+    moments of a machine whose speed drifts."""
+    times = [[] for _ in fns]
+    for _ in range(rounds):
+        for fn, kept in zip(fns, times, strict=True):
+            start = time.perf_counter()
+            fn()
+            kept.append(time.perf_counter() - start)
+    return [float(np.median(t)) for t in times]
 
 
 def _lif_network(n: int, fan_out: int, seed: int = 0):
@@ -259,11 +269,14 @@ def benchmark(chip_for: ChipFor, models: Path, json_out: Path | None) -> dict:
     empty, wired = _lif_network(n, 0), _lif_network(n, 8)
     t_cold_chip = _median_time(lambda: chip.run_spiking(empty, np.zeros(0), 5), 1)  # numba compiles: the cold call
     one = {"threads": 1} if "threads" in getattr(chip, "run_options", ()) else {}  # on one thread, as numpy runs
-    t_empty = _median_time(lambda: chip.run_spiking(empty, np.zeros(0), ticks, **one), 3)
+    _numpy_lif_loop(n, 10)  # the baseline's warm-up
+    t_empty, t_numpy = _alternated(
+        [lambda: chip.run_spiking(empty, np.zeros(0), ticks, **one), lambda: _numpy_lif_loop(n, ticks)], 5
+    )
     t_empty_threads = _median_time(lambda: chip.run_spiking(empty, np.zeros(0), ticks), 3)  # halves side by side
     run = chip.run_spiking(wired, np.zeros(0), 200)
     t_wired = _median_time(lambda: chip.run_spiking(wired, np.zeros(0), 200), 3)
-    baseline = _numpy_lif_baseline(n, 200)
+    baseline = n * ticks / t_numpy
     bundle = Bundle.load(models)
     rgb = read_colour(BENCH_FRAME)
     default_k = 8
