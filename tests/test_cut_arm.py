@@ -129,7 +129,7 @@ def test_killing_the_optimiser_mid_cut_holds_the_knife_then_lifts_it_clear(pr2, 
     result = loop.deepmpc(str(SHIPPED_MODEL), "potato", clock="real")
     killer.join()
     assert result.fault and "died" in result.fault
-    assert result.scheduling in ("SCHED_FIFO 50", "SCHED_OTHER")  # the 1 kHz thread's, real clock
+    assert result.scheduling in (f"SCHED_FIFO {loop.rt_priority}", "SCHED_OTHER")  # the 1 kHz thread's, real clock
     assert loop.fault_detected[1] - killed["at"] < 0.02
     assert 0.8 < loop.fault_detected[0] < result.seconds
     assert np.abs(np.array(sent)).max() <= pr2.limits["force_limit_n"] + 1e-9

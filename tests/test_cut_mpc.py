@@ -235,7 +235,9 @@ def test_cut_rates_writes_the_table_beside_the_thesis(app, tmp_path):
     rt = table["realtime"]
     assert rt["optimiser_hz"] > rt["capped"]["optimiser_hz"] > 0  # free-running beats six steps a sample
     assert rt["missed_deadlines"] >= 0 and rt["bare_loop_missed_deadlines"] >= 0 and rt["p99_period_error_ms"] >= 0
-    assert rt["scheduling"] in ("SCHED_FIFO 50", "SCHED_OTHER")
+    from dlrobo_cut.controllers import RT_PRIORITY
+
+    assert rt["scheduling"] in (f"SCHED_FIFO {RT_PRIORITY}", "SCHED_OTHER")  # the CLI's default priority
     md = (tmp_path / "cut-control.md").read_text()
     assert "thesis" in md and "Before, on `" in md and "bare 1 kHz loop" in md
     assert (tmp_path / "cut-control.png").is_file()
