@@ -92,7 +92,10 @@ def test_fast_path_scores_equal_the_per_rectangle_reference():
         net.w1.normal_(0, 0.1)
         net.w3.normal_(0, 1.0)
     frame = prepare_frame(rgb, depth, F)
-    pick = rng.choice(len(rows), 400, replace=False)
+    # windows reaching past the image's edges: the colour and depth masks have gaps there
+    edges = np.array([[6, 8, 0.3, 90, 40], [315, 236, 1.2, 80, 80], [3, 200, 2.6, 60, 10]], np.float32)
+    rows = np.concatenate([edges, rows])
+    pick = np.concatenate([[0, 1, 2], 3 + rng.choice(len(rows) - 3, 397, replace=False)])
     fast = score_fast(net, scaler, frame, rows)
     reference = score_reference(net, scaler, frame, rows[pick])
     assert fast.shape == (len(rows),) and fast.std() > 1e-3
@@ -113,6 +116,39 @@ def test_fast_path_scores_equal_the_per_rectangle_reference():
         one = features_at(frame, *(float(v) for v in row))
         assert np.array_equal(masks[k], one.mask)
         assert np.allclose(values[k], one.values, atol=1e-4)
+
+
+def test_every_jaw_band_is_a_prefix_of_the_centre_out_rows():
+    """The fast path sums a band of h rows as the first h rows of CENTRE_OUT: true of every band size."""
+    from dlrobo_grasp.fast import CENTRE_OUT
+    from dlrobo_grasp.features import PATCH, bands
+    from dlrobo_grasp.search import SIZES_PX
+
+    assert sorted(CENTRE_OUT) == list(range(PATCH))
+    sizes = np.array([(o, j) for o in SIZES_PX for j in SIZES_PX if o >= j], np.float64)
+    for _, _, y0, h in bands(sizes[:, 0], sizes[:, 1]):
+        assert set(CENTRE_OUT[:h]) == set(range(y0, y0 + h)), (y0, h)
+
+
+def test_first_layer_kernels_are_kept_until_the_weights_or_the_scaler_change():
+    from dlrobo_grasp.fast import _kernels
+
+    rng = np.random.default_rng(0)
+    values = rng.normal(size=(20, 7, 24, 24)).astype(np.float32)
+    scaler = InputScaler.fit(values, rng.uniform(size=values.shape) > 0.2)
+    other = InputScaler.fit(values + 1, rng.uniform(size=values.shape) > 0.2)
+    net = GraspNetwork(7 * 24 * 24, UNIT_MODALITY, NetworkConfig(hidden=(8, 4), seed=1))
+    first = _kernels(net, scaler)
+    assert _kernels(net, scaler) is first
+    with torch.no_grad():
+        net.w1.add_(0.5)  # as an optimiser's step does
+    stepped = _kernels(net, scaler)
+    assert stepped is not first
+    assert not torch.equal(stepped.products["colour"], first.products["colour"])
+    net.load_state_dict({**net.state_dict(), "w1": torch.zeros_like(net.w1)})
+    loaded = _kernels(net, scaler)
+    assert loaded is not stepped and not loaded.products["depth"].any()
+    assert _kernels(net, other) is not loaded
 
 
 def test_hand_features_equal_a_patch_by_patch_reference():

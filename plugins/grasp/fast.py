@@ -3,8 +3,8 @@
 Candidates sharing an angle and a lattice step (dlrobo_grasp.features) share one rotated, rescaled
 lattice image; those that also share a centre share one 24x24 window (they differ only in their jaw
 band). Each lattice is the block of points its windows cover; all blocks of a frame are sampled by one
-cv2.remap call, and a numba kernel turns the samples of each window into its planes (masks, whitening
-sums, normals) as the products need them.
+cv2.remap call, the surface normals and mask gaps of every block point are computed once, and a numba
+kernel copies each window's planes out of them as the products need them.
 
 The first layer is linear in the window's pixels once the per-patch quantities are factored out, so
 for window w and unit j, with W' = W1 / (channel deviation) and K = W' * (feature
@@ -13,16 +13,22 @@ mean) (the input scaler folded into the weights):
   a_j = psi_d [ (S_rows(W'_d . m_d (d - d0)) - (mu - d0) S_rows(W'_d . m_d)) / sigma - S_rows(K_d . m_d) ]
       + psi_c S_rows(W'_c . x_c - K_c . m_c) + psi_n S_rows(W'_n . x_n - K_n . m_n) + b_j
 
-where S_rows sums the rows of the candidate's jaw band. All windows of a frame are gathered together
-(`Windows`); each term is computed per window and per run of rows between band edges (one matrix
-product each), cumulated over the runs, and read off per candidate; the depth mean mu, deviation
-sigma and the visible fractions behind psi come from row sums of the masks the same way. d0 is a
-per-frame depth offset that keeps float32 sums exact.
+where S_rows sums the rows of the candidate's jaw band. A band of h rows is centred, so it holds the
+first h rows of the centre-out order 11, 12, 10, 13, ... (`CENTRE_OUT`), and the planes and kernels
+of the products keep their rows in that order: every band is a prefix. All windows of a frame are
+gathered together (`Windows`). The three products with the data (S_rows(W' . m (d - d0)), W'_c . x_c
+and W'_n . x_n, zero where masked) are computed per window and per run of rows between band heights
+(one matrix product each), cumulated over the runs, and read off per candidate. The masks are no
+planes: a full mask's sums S_rows(W'_d), S_rows(K) depend on the band height only, and the few points
+where a mask has a gap (about 3% on the sample frame) are subtracted one by one, in the kernel that
+also forms mu, sigma and psi (`_band_terms`). d0 is a per-frame depth offset that keeps float32 sums
+exact.
 """
 
 from __future__ import annotations
 
 import os
+import weakref
 from collections.abc import Iterator
 from dataclasses import dataclass, replace
 
@@ -51,77 +57,111 @@ if "NUMBA_THREADING_LAYER" not in os.environ:
 HALF = PATCH // 2
 AREA = PATCH * PATCH
 OUTPUT_MULTIPLE = 16  # products run at up to twice the rate with a multiple of this many output columns
+#: the patch rows from the centre out: a centred band of h rows (features.bands) is CENTRE_OUT[:h]
+CENTRE_OUT = np.array([(PATCH - h) // 2 if h % 2 else (PATCH - h) // 2 + h - 1 for h in range(1, PATCH + 1)])
+IN_ORDER = np.arange(PATCH)
 
 
-#: the planes of each first-layer term (built per window by `_window_planes`); each term's kernel also carries
-#: plain row sums of some of its planes (the band statistics) as extra output columns; "depth_sq" is only summed
-TERMS = {"depth": ("d",), "depth_mask": ("valid",), "colour": ("Y", "U", "V", "inside"),
-         "normals": ("nx", "ny", "nz", "normal_mask"), "depth_sq": ("d^2",)}  # fmt: skip
-SUMMED = {"depth": (0,), "depth_mask": (0,), "colour": (3,), "normals": (3,), "depth_sq": (0,)}  # planes of the term
+#: the planes of each first-layer term (built per window by `_window_planes`), one matrix product per term. The
+#: masks (depth seen, colour inside the image, normal defined) are no planes: a full mask's band sums depend on
+#: the band's height only (`Kernels.full`), and the few points of a window where a mask is 0 are subtracted one
+#: by one (`_gap_sums`).
+TERMS = {"depth": ("d - d0",), "colour": ("Y", "U", "V"), "normals": ("nx", "ny", "nz")}
+DEPTH_GAP, COLOUR_GAP, NORMAL_GAP = 1, 2, 4  # the bits of a lattice point's gaps (`_point_normals`)
+ALL_GAPS = DEPTH_GAP | COLOUR_GAP | NORMAL_GAP
 
 
-def _kernels(net: GraspNetwork, scaler) -> dict[str, torch.Tensor]:
-    """Per term, the right-hand side of the row products: (24 rows, 24 cols * planes, outputs)."""
-    w = (net.w1 * net.w1_mask).detach()  # (7*24*24, k)
+@dataclass(frozen=True)
+class Kernels:
+    """A network's first layer with the input scaler folded in, as the products and the mask sums need it."""
+
+    products: dict[str, torch.Tensor]  # per term (24 rows in CENTRE_OUT order, 24 cols * planes, k padded)
+    masked: np.ndarray  # (24 rows in CENTRE_OUT order, 24 cols, 4, k): W'_d, K_d, K_c and K_n (summed over channels)
+    full: np.ndarray  # (25, 4, k): the sums of `masked` over the first h rows, h = 0 .. 24
+
+
+_KERNELS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # net -> (its weights' versions, scaler, kernels)
+
+
+def _kernels(net: GraspNetwork, scaler) -> Kernels:
+    """The network's Kernels, kept until its first-layer weights change (their in-place version counters)
+    or another scaler comes."""
+    versions = (net.w1._version, net.w1_mask._version)
+    known = _KERNELS.get(net)
+    if known is not None and known[0] == versions and known[1] is scaler:
+        return known[2]
+    kernels = _build_kernels(net, scaler)
+    _KERNELS[net] = (versions, scaler, kernels)
+    return kernels
+
+
+def _build_kernels(net: GraspNetwork, scaler) -> Kernels:
+    w = (net.w1 * net.w1_mask).detach().double()  # (7*24*24, k)
     k = w.shape[1]
-    std = torch.from_numpy(np.repeat(scaler.channel_std, AREA))
-    ws = (w / std[:, None]).reshape(7, PATCH, PATCH, k)  # W'
-    mk = ws * torch.from_numpy(scaler.mean).reshape(7, PATCH, PATCH, 1)  # K = W' * mean
-    per_term = {  # (planes, r, c, outputs)
-        "depth": ws[:1],
-        "depth_mask": torch.cat([ws[0], mk[0]], dim=-1)[None],  # W'_d and K_d
-        "colour": torch.cat([ws[1:4], -mk[1:4].sum(0, keepdim=True)]),
-        "normals": torch.cat([ws[4:7], -mk[4:7].sum(0, keepdim=True)]),
-        "depth_sq": torch.zeros(1, PATCH, PATCH, 0),  # summed only
-    }
-    out = {}
-    for name, kern in per_term.items():
-        ones = torch.zeros(*kern.shape[:3], len(SUMMED[name]))
-        for col, plane in enumerate(SUMMED[name]):
-            ones[plane, ..., col] = 1.0
-        kern = torch.cat([kern, ones], dim=-1)
-        i, r, c, n = kern.shape
-        kern = torch.cat([kern, torch.zeros(i, r, c, -n % OUTPUT_MULTIPLE)], dim=-1)  # zero columns: faster products
-        out[name] = kern.permute(1, 2, 0, 3).reshape(r, c * i, -1).contiguous()  # rows of the lhs: (c, plane)
-    return out
+    std = torch.from_numpy(np.repeat(scaler.channel_std, AREA)).double()
+    ws = (w / std[:, None]).reshape(7, PATCH, PATCH, k)[:, torch.from_numpy(CENTRE_OUT)]  # W'
+    mk = ws * torch.from_numpy(scaler.mean).double().reshape(7, PATCH, PATCH, 1)[:, torch.from_numpy(CENTRE_OUT)]
+    products = {}
+    for name, kern in {"depth": ws[:1], "colour": ws[1:4], "normals": ws[4:7]}.items():  # (planes, r, c, k)
+        i, r, c, _ = kern.shape
+        kern = torch.cat([kern, torch.zeros(i, r, c, -k % OUTPUT_MULTIPLE)], dim=-1)  # zero columns: faster products
+        products[name] = kern.permute(1, 2, 0, 3).reshape(r, c * i, -1).float().contiguous()  # lhs rows: (c, plane)
+    masked = torch.stack([ws[0], mk[0], mk[1:4].sum(0), mk[4:7].sum(0)], dim=2).numpy()
+    full = np.zeros((PATCH + 1, 4, k))
+    full[1:] = np.cumsum(masked.sum(1), axis=0)
+    return Kernels(products, masked, full)
 
 
 CHUNK_WINDOWS = 1024  # windows gathered and multiplied at a time (bounds the working memory)
 DIRECT_MAX = 256  # at most this many candidates are scored by `_masked_sums`, in one product
 
 
+@dataclass(frozen=True)
+class Gathered:
+    """Windows ready for the products: their rows are in CENTRE_OUT order, so a band of h rows is a prefix."""
+
+    lhs: dict[str, torch.Tensor]  # per term (n, 24 rows, 24 cols * its planes)
+    gaps: np.ndarray  # (n, 24, 24) uint8: the masks' gap bits
+    row_gaps: np.ndarray  # (n, 24): how many points of each row have a gap
+    prefix: np.ndarray  # (n, 24, 2): the sums of d - d0 and of its square over the first 1 .. 24 rows
+
+
 @dataclass
 class Windows:
     """Every 24x24 lattice window a frame's candidates use: the lattice blocks of every (angle, lattice
-    step), sampled with a one-point border (for the normals) into one list of points, and each window an
-    origin and a row stride in it. `gather` turns windows into planes (masks, whitening sums, normals)
-    straight from those samples, so that the whole frame goes through a few large matrix products."""
+    step), sampled with a one-point border (for the normals) into one list of points whose planes are
+    computed once (`_point_planes`), and each window an origin and a row stride in it. `gather` copies
+    the windows' rows out of those planes, so that the whole frame goes through a few large matrix
+    products."""
 
     yuv: np.ndarray  # (N, 3) float32: the bordered lattice blocks' colour samples, block after block
     depth: np.ndarray  # (N,) float32: their depth samples (mm)
     d0: np.float32  # the frame's depth offset
+    normal: np.ndarray  # (N, 3) float32: their surface normals, zero where undefined
+    gaps: np.ndarray  # (N,) uint8: their masks' gap bits
     origin: np.ndarray  # (Kw,) flat index of each window's top-left (inner) point
     stride: np.ndarray  # (Kw,) the row length of its bordered block
-    scale: np.ndarray  # (Kw,) float32, mm per lattice pixel per mm of depth (for the normals)
     step_of: np.ndarray  # (Kw,) its lattice step (windows are sorted by it)
     window_of: np.ndarray  # (K,) each candidate's window, in the order of the rows
     y0: np.ndarray  # (K,) its band rows y0 .. y0 + h
     h: np.ndarray
 
-    def planes(self, windows: slice) -> tuple[np.ndarray, ...]:
-        """The windows' planes: depth, its mask, colour (Y, U, V, mask), normals (3 + mask), depth squared."""
-        o, st, sc = self.origin[windows], self.stride[windows], self.scale[windows]
-        return _window_planes(self.yuv, self.depth, o, st, sc, self.d0)
+    def planes(self, windows: slice, rows: np.ndarray = IN_ORDER) -> tuple[np.ndarray, ...]:
+        """The windows' planes and gaps (`_window_planes`); their row i is the window's row rows[i]."""
+        o, st = self.origin[windows], self.stride[windows]
+        return _window_planes(self.yuv, self.depth, self.d0, self.normal, self.gaps, o, st, rows)
 
-    def gather(self, windows: slice) -> dict[str, torch.Tensor]:
-        """Per term, the windows `windows` as (n, 24 rows, 24 cols * its planes)."""
-        planes = dict(zip(("depth", "depth_mask", "colour", "normals", "depth_sq"), self.planes(windows), strict=True))
-        return {name: torch.from_numpy(a.reshape(len(a), PATCH, -1)) for name, a in planes.items()}
+    def gather(self, windows: slice) -> Gathered:
+        """The windows `windows` with their rows in CENTRE_OUT order, as the products need them."""
+        d, colour, normal, gaps, row_gaps, row_sums = self.planes(windows, CENTRE_OUT)
+        planes = zip(TERMS, (d, colour, normal), strict=True)
+        lhs = {name: torch.from_numpy(a.reshape(len(a), PATCH, -1)) for name, a in planes}
+        return Gathered(lhs, gaps, row_gaps, np.cumsum(row_sums, axis=1))
 
     def subset(self, keep: np.ndarray) -> Windows:
         """The candidates `keep` (indices into the rows), in that order, with only the windows they use."""
         used, window_of = np.unique(self.window_of[keep], return_inverse=True)
-        per_window = {name: getattr(self, name)[used] for name in ("origin", "stride", "scale", "step_of")}
+        per_window = {name: getattr(self, name)[used] for name in ("origin", "stride", "step_of")}
         return replace(self, **per_window, window_of=window_of.ravel(), y0=self.y0[keep], h=self.h[keep])
 
     def chunks(self) -> Iterator[tuple[slice, np.ndarray]]:
@@ -159,43 +199,128 @@ def _lattice_maps(a0, b0, width, height, cos_a, sin_a, step):
 
 
 @numba.njit(parallel=True, cache=True)
-def _window_planes(yuv, depth, origin, stride, scale, d0):
-    """The planes of TERMS at every point of the windows (origin, stride, scale per window) of bordered
-    lattice samples yuv (N, 3) and depth (N,), in float32: features.surface_normals (scale: mm per
-    lattice pixel per mm of depth) and the masks of features_at. Windows are filled in parallel."""
+def _point_normals(yuv, depth, row_start, stride, border, scale, normal, gaps):
+    """features.surface_normals (scale: mm per lattice pixel per mm of depth) at every point of the
+    bordered lattice blocks of samples yuv (N, 3) and depth (N,), zero where undefined, into normal
+    (N, 3), and the masks' gaps (those of features_at) as bits into gaps (N,). Per block row: its first
+    point, its length (stride), whether it is a block's first or last row (border) and its block's
+    scale. A border point (no neighbours for its normal; no window holds it) has every gap. Rows are
+    filled in parallel."""
+    for row in numba.prange(len(row_start)):
+        st, q0 = stride[row], row_start[row]
+        for q in (q0, q0 + st - 1):
+            normal[q, 0], normal[q, 1], normal[q, 2], gaps[q] = ZERO_F32, ZERO_F32, ZERO_F32, ALL_GAPS
+        if border[row]:
+            for q in range(q0 + 1, q0 + st - 1):
+                normal[q, 0], normal[q, 1], normal[q, 2], gaps[q] = ZERO_F32, ZERO_F32, ZERO_F32, ALL_GAPS
+            continue
+        n, mm_per = st - 2, scale[row]
+        n0, n1, n2 = np.empty(n, np.float32), np.empty(n, np.float32), np.empty(n, np.float32)
+        for i in range(n):  # contiguous and branch-free, so the compiler vectorises it
+            q = q0 + 1 + i
+            mm = mm_per * depth[q]
+            nx = -((depth[q + 1] - depth[q - 1]) * HALF_F32) / mm
+            ny = -((depth[q + st] - depth[q - st]) * HALF_F32) / mm
+            norm = np.sqrt(nx * nx + ny * ny + ONE_F32)
+            n0[i], n1[i], n2[i] = nx / norm, ny / norm, ONE_F32 / norm
+        for i in range(n):
+            q = q0 + 1 + i
+            inside = np.isfinite(yuv[q, 0]) and np.isfinite(yuv[q, 1]) and np.isfinite(yuv[q, 2])
+            seen = inside and np.isfinite(depth[q])
+            gap = (0 if inside else COLOUR_GAP) | (0 if seen else DEPTH_GAP)
+            if seen and np.isfinite(n0[i]) and np.isfinite(n1[i]) and np.isfinite(n2[i]):
+                normal[q, 0], normal[q, 1], normal[q, 2] = n0[i], n1[i], n2[i]
+            else:
+                normal[q, 0], normal[q, 1], normal[q, 2], gap = ZERO_F32, ZERO_F32, ZERO_F32, gap | NORMAL_GAP
+            gaps[q] = gap
+
+
+@numba.njit(parallel=True, cache=True)
+def _window_planes(yuv, depth, d0, normal, gaps, origin, stride, rows):
+    """The planes of the windows (origin and row stride per window) from the points' samples, normals and
+    gaps (`_point_normals`), each zero where its mask has a gap: d - d0 (n, 24, 24), colour (n, 24, 24, 3),
+    normals (n, 24, 24, 3); the gap bits (n, 24, 24), the number of points with a gap in each row (n, 24)
+    and the row sums of d - d0 and of its square in float64 (n, 24, 2). Row i is the window's row
+    rows[i]. Windows are copied in parallel."""
     n = len(origin)
-    shape = (n, PATCH, PATCH)
-    d, valid, d2 = np.empty(shape, np.float32), np.empty(shape, np.float32), np.empty(shape, np.float32)
-    colour, normal = np.empty((n, PATCH, PATCH, 4), np.float32), np.empty((n, PATCH, PATCH, 4), np.float32)
+    wd, wgaps = np.empty((n, PATCH, PATCH), np.float32), np.empty((n, PATCH, PATCH), np.uint8)
+    wcolour, wnormal = np.empty((n, PATCH, PATCH, 3), np.float32), np.empty((n, PATCH, PATCH, 3), np.float32)
+    row_gaps, row_sums = np.empty((n, PATCH), np.int32), np.empty((n, PATCH, 2))
     for w in numba.prange(n):
-        st = stride[w]
         for row in range(PATCH):
+            q = origin[w] + rows[row] * stride[w]
+            sum_d, sum_d2, gapped = 0.0, 0.0, 0
             for col in range(PATCH):
-                q = origin[w] + row * st + col
-                z = depth[q]
-                y, u, v = yuv[q, 0], yuv[q, 1], yuv[q, 2]
-                inside = np.isfinite(y) and np.isfinite(u) and np.isfinite(v)
-                seen = inside and np.isfinite(z)
-                dz, n0, n1, n2, nm = ZERO_F32, ZERO_F32, ZERO_F32, ZERO_F32, ZERO_F32
-                if seen:
-                    dz = z - d0
-                    mm = scale[w] * z
-                    nx = -((depth[q + 1] - depth[q - 1]) * HALF_F32) / mm
-                    ny = -((depth[q + st] - depth[q - st]) * HALF_F32) / mm
-                    norm = np.sqrt(nx * nx + ny * ny + ONE_F32)
-                    a0, a1, a2 = nx / norm, ny / norm, ONE_F32 / norm
-                    if np.isfinite(a0) and np.isfinite(a1) and np.isfinite(a2):
-                        n0, n1, n2, nm = a0, a1, a2, ONE_F32
-                if not inside:
-                    y, u, v = ZERO_F32, ZERO_F32, ZERO_F32
-                d[w, row, col] = dz
-                valid[w, row, col] = ONE_F32 if seen else ZERO_F32
-                d2[w, row, col] = dz * dz
-                colour[w, row, col, 0], colour[w, row, col, 1], colour[w, row, col, 2] = y, u, v
-                colour[w, row, col, 3] = ONE_F32 if inside else ZERO_F32
-                normal[w, row, col, 0], normal[w, row, col, 1], normal[w, row, col, 2] = n0, n1, n2
-                normal[w, row, col, 3] = nm
-    return d, valid, colour, normal, d2
+                gap = gaps[q + col]
+                dz = ZERO_F32 if gap & DEPTH_GAP else depth[q + col] - d0
+                inside = not gap & COLOUR_GAP
+                wd[w, row, col], wgaps[w, row, col] = dz, gap
+                for p in range(3):
+                    wcolour[w, row, col, p] = yuv[q + col, p] if inside else ZERO_F32
+                    wnormal[w, row, col, p] = normal[q + col, p]
+                sum_d += np.float64(dz)
+                sum_d2 += np.float64(dz * dz)
+                gapped += gap != 0
+            row_gaps[w, row] = gapped
+            row_sums[w, row, 0], row_sums[w, row, 1] = sum_d, sum_d2
+    return wd, wcolour, wnormal, wgaps, row_gaps, row_sums
+
+
+@numba.njit(parallel=True, cache=True)
+def _band_terms(gaps, row_gaps, prefix, masked, full, order, offsets, h, mask_scaling):
+    """Everything of each candidate's first-layer input but the three products P_d = S(W'_d (d - d0)),
+    P_c, P_n: a = scale_d P_d + scale_c P_c + scale_n P_n + offset, as (K, 3) scales and (K, k) offsets
+    in float32 (the module's formula, computed in float64).
+
+    The masked sums S(W'_d m_d), S(K_d m_d), S(K_c m_c), S(K_n m_n) of a band (`Kernels`) are those of a
+    full mask less the terms of the band's gap points; the depth mean and deviation come from the row
+    sums of d - d0 (prefix: (windows, 24, 2) over the first 1 .. 24 rows) and the visible point counts.
+    order, offsets: the candidates of window w are order[offsets[w]:offsets[w + 1]]; per window the gap
+    terms are cumulated row by row and read off at each of its candidates' band heights."""
+    k = masked.shape[3]
+    scales, offset = np.empty((len(h), 3), np.float32), np.empty((len(h), k), np.float32)
+    gap = np.zeros((len(offsets) - 1, 4, k))
+    for w in numba.prange(len(offsets) - 1):
+        mine = order[offsets[w] : offsets[w + 1]]
+        missing_d, missing_c, missing_n = 0, 0, 0
+        for r in range(PATCH if len(mine) else 0):
+            for c in range(PATCH if row_gaps[w, r] else 0):
+                bits = gaps[w, r, c]
+                if bits & DEPTH_GAP:
+                    missing_d += 1
+                    for i in range(k):
+                        gap[w, 0, i] += masked[r, c, 0, i]
+                        gap[w, 1, i] += masked[r, c, 1, i]
+                if bits & COLOUR_GAP:
+                    missing_c += 1
+                    for i in range(k):
+                        gap[w, 2, i] += masked[r, c, 2, i]
+                if bits & NORMAL_GAP:
+                    missing_n += 1
+                    for i in range(k):
+                        gap[w, 3, i] += masked[r, c, 3, i]
+            for j in mine:
+                if h[j] != r + 1:
+                    continue
+                n_d, n_c, n_n = PATCH * h[j] - missing_d, PATCH * h[j] - missing_c, PATCH * h[j] - missing_n
+                psi_d, psi_c, psi_n = 1.0, 1.0, 1.0
+                if mask_scaling:
+                    psi_d = 1.0 / max(n_d / AREA, MIN_VISIBLE_FRACTION)
+                    psi_c = 1.0 / max(n_c / AREA, MIN_VISIBLE_FRACTION)
+                    psi_n = 1.0 / max(n_n / AREA, MIN_VISIBLE_FRACTION)
+                mu, depth_scale = 0.0, 0.0  # no depth seen: no depth term
+                if n_d > 0:
+                    mu = prefix[w, r, 0] / n_d
+                    sigma = max(np.sqrt(max(prefix[w, r, 1] / n_d - mu * mu, 0.0)), MIN_DEPTH_STD_MM)
+                    depth_scale = psi_d / sigma
+                scales[j, 0], scales[j, 1], scales[j, 2] = depth_scale, psi_c, psi_n
+                for i in range(k):
+                    value = -psi_c * (full[r + 1, 2, i] - gap[w, 2, i]) - psi_n * (full[r + 1, 3, i] - gap[w, 3, i])
+                    if n_d > 0:
+                        value -= depth_scale * mu * (full[r + 1, 0, i] - gap[w, 0, i])
+                        value -= psi_d * (full[r + 1, 1, i] - gap[w, 1, i])
+                    offset[j, i] = value
+    return scales, offset
 
 
 def windows(frame: Frame, rows: np.ndarray) -> Windows:
@@ -244,66 +369,64 @@ def windows(frame: Frame, rows: np.ndarray) -> Windows:
     scale = (keys[:, 0] / frame.focal_px).astype(np.float32)
     stride = width + 2
     base = np.cumsum(stride * (height + 2)) - stride * (height + 2)
+    normal, gaps = np.empty((n_points, 3), np.float32), np.empty(n_points, np.uint8)
+    rows_of = height + 2  # each block's rows, border included
+    block_of = np.repeat(np.arange(n_groups), rows_of)
+    row_in = np.arange(len(block_of)) - np.repeat(np.cumsum(rows_of) - rows_of, rows_of)
+    border = (row_in == 0) | (row_in == rows_of[block_of] - 1)
+    row_start = base[block_of] + row_in * stride[block_of]
+    _point_normals(yuv, depth, row_start, stride[block_of], border, scale[block_of], normal, gaps)
     origin = base[w_group] + (w_b - b_min[w_group] + 1) * stride[w_group] + (w_a - a_min[w_group] + 1)
-    return Windows(yuv, depth, d0, origin.astype(np.int64), stride[w_group].astype(np.int64), scale[w_group],
+    return Windows(yuv, depth, d0, normal, gaps, origin.astype(np.int64), stride[w_group].astype(np.int64),
                    keys[w_group, 0], window_of.ravel(), box[:, 2], box[:, 3])  # fmt: skip
 
 
-def _band_sums(lhs: torch.Tensor, rhs: torch.Tensor, window_of, y0, h) -> torch.Tensor:
-    """Sums over each candidate's band rows of the products of its window with the kernel: (K, outputs).
+def _band_sums(lhs: torch.Tensor, rhs: torch.Tensor, window_of, h) -> torch.Tensor:
+    """Sums over each candidate's band rows (the first h of CENTRE_OUT) of the products of its window with
+    the kernel: (K, outputs).
 
-    lhs (Kw, 24 rows, 24 cols * planes), rhs (24 rows, 24 cols * planes, outputs). The band edges of the
-    candidates cut the 24 rows into segments; each segment is one matrix product over all its rows (a
-    view of lhs, no copy) added to the sum of the segments above it, and a band is the difference of
-    two of those running sums."""
+    lhs (Kw, 24 rows, 24 cols * planes), rhs (24 rows, 24 cols * planes, outputs), rows in CENTRE_OUT
+    order. The band heights of the candidates cut the 24 rows into segments; each segment is one matrix
+    product over all its rows (a view of lhs, no copy) added to the sum of the segments before it, and a
+    band is one of those running sums."""
     kw, _, width = lhs.shape
-    edges = np.unique(np.concatenate([y0, y0 + h]))
+    edges = np.unique(h)
     running = torch.empty(len(edges), kw, rhs.shape[2])
-    running[0].zero_()
-    for i, (a, b) in enumerate(zip(edges[:-1], edges[1:], strict=True)):
-        part = lhs[:, a:b].reshape(kw, (b - a) * width)
-        torch.addmm(running[i], part, rhs[a:b].reshape((b - a) * width, -1), out=running[i + 1])
-    flat = running.view(-1, rhs.shape[2])  # (segment end, window) -> one row
+    start = 0
+    for i, b in enumerate(edges):
+        part = lhs[:, start:b].reshape(kw, (b - start) * width)
+        weights = rhs[start:b].reshape((b - start) * width, -1)
+        if i == 0:
+            torch.mm(part, weights, out=running[i])
+        else:
+            torch.addmm(running[i - 1], part, weights, out=running[i])
+        start = b
+    flat = running.view(-1, rhs.shape[2])  # (band height, window) -> one row
+    return flat.index_select(0, torch.from_numpy(np.searchsorted(edges, h) * kw + np.asarray(window_of)))
 
-    def at(rows: np.ndarray) -> torch.Tensor:
-        return flat.index_select(0, torch.from_numpy(np.searchsorted(edges, rows) * kw + np.asarray(window_of)))
 
-    return at(y0 + h) - at(y0)
-
-
-def _masked_sums(lhs: torch.Tensor, rhs: torch.Tensor, window_of, y0, h) -> torch.Tensor:
+def _masked_sums(lhs: torch.Tensor, rhs: torch.Tensor, window_of, h) -> torch.Tensor:
     """What `_band_sums` computes, as one product of every candidate's window with its band rows kept and the
     others zeroed: cheaper for a few candidates (the re-ranked top ones), whose row segments would be many
     small products."""
-    rows = np.arange(PATCH)
-    band = torch.from_numpy(((rows >= y0[:, None]) & (rows < (y0 + h)[:, None])).astype(np.float32))
+    band = torch.from_numpy((np.arange(PATCH) < h[:, None]).astype(np.float32))
     picked = lhs[torch.from_numpy(np.asarray(window_of))] * band[:, :, None]
     return picked.reshape(len(band), -1) @ rhs.reshape(-1, rhs.shape[2])
 
 
 def _chunk_pre(
-    picked: dict[str, torch.Tensor], kernels: dict, k: int, mask_scaling: bool, window_of, y0, h, sums_of=_band_sums
+    gathered: Gathered, kernels: Kernels, k: int, mask_scaling: bool, window_of, h, sums_of=_band_sums
 ) -> torch.Tensor:
     """(len(window_of), k) first-layer pre-activations (without the bias) of candidates of gathered windows."""
-    sums = {name: sums_of(lhs, kernels[name], window_of, y0, h) for name, lhs in picked.items()}
-    sum_d2 = sums["depth_sq"][:, 0].double().numpy()
-    n_d = sums["depth_mask"][:, 2 * k].double().numpy()
-    sum_d = sums["depth"][:, k].double().numpy()
-    mu = np.where(n_d > 0, sum_d / np.maximum(n_d, 1), 0.0)
-    var = np.where(n_d > 0, sum_d2 / np.maximum(n_d, 1) - mu**2, 0.0)
-    sigma = np.maximum(np.sqrt(np.maximum(var, 0.0)), MIN_DEPTH_STD_MM)
-    seen = np.stack([n_d, sums["colour"][:, k].numpy(), sums["normals"][:, k].numpy()], 1)  # visible pixels
-    psi = 1.0 / np.maximum(seen / AREA, MIN_VISIBLE_FRACTION) if mask_scaling else np.ones_like(seen)
-
-    def col(a):
-        return torch.from_numpy(np.asarray(a, np.float32))[:, None]
-
-    masked = sums["depth_mask"]
-    depth_term = (sums["depth"][:, :k] - col(mu) * masked[:, :k]) / col(sigma) - masked[:, k : 2 * k]
-    depth_term = torch.where(col(n_d) > 0, depth_term, torch.zeros_like(depth_term))
-    return (
-        col(psi[:, 0]) * depth_term + col(psi[:, 1]) * sums["colour"][:, :k] + col(psi[:, 2]) * sums["normals"][:, :k]
-    )
+    window_of = np.asarray(window_of, np.int64)
+    order = np.argsort(window_of, kind="stable")
+    offsets = np.searchsorted(window_of[order], np.arange(len(gathered.gaps) + 1))
+    scales, offset = _band_terms(gathered.gaps, gathered.row_gaps, gathered.prefix, kernels.masked, kernels.full,
+                                 order, offsets, h, mask_scaling)  # fmt: skip
+    scales, pre = torch.from_numpy(scales), torch.from_numpy(offset)
+    for i, name in enumerate(TERMS):
+        pre.addcmul_(scales[:, i : i + 1], sums_of(gathered.lhs[name], kernels.products[name], window_of, h)[:, :k])
+    return pre
 
 
 def first_layer(
@@ -315,14 +438,12 @@ def first_layer(
     win = cached if cached is not None else windows(frame, rows)
     if len(win.window_of) <= DIRECT_MAX:
         everything = slice(0, len(win.origin))
-        pre = _chunk_pre(win.gather(everything), kernels, k, mask_scaling, win.window_of, win.y0, win.h, _masked_sums)
+        pre = _chunk_pre(win.gather(everything), kernels, k, mask_scaling, win.window_of, win.h, _masked_sums)
         return pre + net.b1.detach()
     out = torch.zeros(len(win.window_of), k)
     for span, members in win.chunks():
         local = win.window_of[members] - span.start
-        out[torch.from_numpy(members)] = _chunk_pre(
-            win.gather(span), kernels, k, mask_scaling, local, win.y0[members], win.h[members]
-        )
+        out[torch.from_numpy(members)] = _chunk_pre(win.gather(span), kernels, k, mask_scaling, local, win.h[members])
     return out + net.b1.detach()
 
 
@@ -351,14 +472,14 @@ def patches(frame: Frame, rows: np.ndarray, cached: Windows | None = None) -> tu
     masks = np.zeros((len(rows), 7, PATCH, PATCH), bool)
     win = cached if cached is not None else windows(frame, rows)
     for span, members in win.chunks():
-        d, valid, colour, normal, _ = win.planes(span)
-        _patch_values(d, valid, colour, normal, win.window_of[members] - span.start, win.y0[members],
+        d, colour, normal, gaps, _, _ = win.planes(span)
+        _patch_values(d, colour, normal, gaps, win.window_of[members] - span.start, win.y0[members],
                       win.h[members], members, values, masks)  # fmt: skip
     return values, masks
 
 
 @numba.njit(parallel=True, cache=True)
-def _patch_values(d, valid, colour, normal, window, y0, h, members, values, masks):
+def _patch_values(d, colour, normal, gaps, window, y0, h, members, values, masks):
     """Each candidate's patch from its window's planes, within its jaw band: whitened depth (mean and
     deviation over the band's valid depth, deviation at least MIN_DEPTH_STD_MM), colour and normals."""
     for j in numba.prange(len(members)):
@@ -366,26 +487,26 @@ def _patch_values(d, valid, colour, normal, window, y0, h, members, values, mask
         n, total = 0, 0.0
         for r in range(lo, hi):
             for c in range(PATCH):
-                if valid[w, r, c] > 0:
+                if not gaps[w, r, c] & DEPTH_GAP:
                     n += 1
                     total += np.float64(d[w, r, c])
         mu = total / max(n, 1)
         spread = 0.0
         for r in range(lo, hi):
             for c in range(PATCH):
-                if valid[w, r, c] > 0:
+                if not gaps[w, r, c] & DEPTH_GAP:
                     spread += (np.float64(d[w, r, c]) - mu) ** 2
         sigma = max(np.sqrt(spread / max(n, 1)), MIN_DEPTH_STD_MM)
         for r in range(lo, hi):
             for c in range(PATCH):
-                if valid[w, r, c] > 0:
+                if not gaps[w, r, c] & DEPTH_GAP:
                     values[k, 0, r, c] = (np.float64(d[w, r, c]) - mu) / sigma
                     masks[k, 0, r, c] = True
-                if colour[w, r, c, 3] > 0:
+                if not gaps[w, r, c] & COLOUR_GAP:
                     for p in range(3):
                         values[k, 1 + p, r, c] = colour[w, r, c, p]
                         masks[k, 1 + p, r, c] = True
-                if normal[w, r, c, 3] > 0:
+                if not gaps[w, r, c] & NORMAL_GAP:
                     for p in range(3):
                         values[k, 4 + p, r, c] = normal[w, r, c, p]
                         masks[k, 4 + p, r, c] = True
