@@ -181,11 +181,12 @@ ZERO_F32, HALF_F32, ONE_F32 = np.float32(0.0), np.float32(0.5), np.float32(1.0)
 
 
 @numba.njit(cache=True)
-def _lattice_maps(a0, b0, width, height, cos_a, sin_a, step):
+def _lattice_maps(a0, b0, width, height, cos_a, sin_a, step, length):
     """cv2.remap coordinates of lattice blocks (corner a0, b0 and size width x height per lattice), one
-    block after another, row by row: features.lattice_to_image, point by point."""
-    map_x = np.empty(int((width * height).sum()), np.float32)
-    map_y = np.empty_like(map_x)
+    block after another, row by row: features.lattice_to_image, point by point; the maps are `length`
+    long, their tail far outside the image."""
+    map_x = np.full(length, -1e6, np.float32)
+    map_y = np.full(length, -1e6, np.float32)
     i = 0
     for g in range(len(a0)):
         for row in range(height[g]):
@@ -266,7 +267,7 @@ def _window_planes(yuv, depth, d0, normal, gaps, origin, stride, rows):
     return wd, wcolour, wnormal, wgaps, row_gaps, row_sums
 
 
-@numba.njit(parallel=True, cache=True)
+@numba.njit(cache=True)  # serial: faster here than two threads (docs/notes/grasp.md)
 def _band_terms(gaps, row_gaps, prefix, masked, full, order, offsets, h, mask_scaling):
     """Everything of each candidate's first-layer input but the three products P_d = S(W'_d (d - d0)),
     P_c, P_n: a = scale_d P_d + scale_c P_c + scale_n P_n + offset, as (K, 3) scales and (K, k) offsets
@@ -280,7 +281,7 @@ def _band_terms(gaps, row_gaps, prefix, masked, full, order, offsets, h, mask_sc
     k = masked.shape[3]
     scales, offset = np.empty((len(h), 3), np.float32), np.empty((len(h), k), np.float32)
     gap = np.zeros((len(offsets) - 1, 4, k))
-    for w in numba.prange(len(offsets) - 1):
+    for w in range(len(offsets) - 1):
         mine = order[offsets[w] : offsets[w + 1]]
         missing_d, missing_c, missing_n = 0, 0, 0
         for r in range(PATCH if len(mine) else 0):
@@ -359,11 +360,11 @@ def windows(frame: Frame, rows: np.ndarray) -> Windows:
     np.maximum.at(b_max, w_group, w_b)
     width, height = a_max - a_min + PATCH, b_max - b_min + PATCH  # each lattice block, windows' points only
     # the lattice blocks with a one-point border, all in one list of points, sampled by one remap call
-    map_x, map_y = _lattice_maps(a_min - HALF - 1, b_min - HALF - 1, width + 2, height + 2, cos_a, sin_a, keys[:, 0])
-    n_points = len(map_x)
+    n_points = int(((width + 2) * (height + 2)).sum())
     cols = 4096  # cv2.remap wants both sides of its maps below 32767
     padded = -(-n_points // cols) * cols
-    maps = [np.pad(m, (0, padded - n_points), constant_values=-1e6).reshape(-1, cols) for m in (map_x, map_y)]
+    maps = _lattice_maps(a_min - HALF - 1, b_min - HALF - 1, width + 2, height + 2, cos_a, sin_a, keys[:, 0], padded)
+    maps = [m.reshape(-1, cols) for m in maps]
     yuv = remap(frame.yuv, *maps).reshape(-1, 3)[:n_points]
     depth = remap(frame.depth_mm, *maps).reshape(-1)[:n_points]
     scale = (keys[:, 0] / frame.focal_px).astype(np.float32)
