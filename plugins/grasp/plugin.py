@@ -258,7 +258,7 @@ class GraspTask(Task):
         @app.command("bench")
         def bench(
             json_out: Annotated[Path | None, typer.Option("--json", help="Write the timings as JSON.")] = None,
-            repeats: Annotated[int, typer.Option(help="Runs of each fast path (the median is reported).")] = 5,
+            repeats: Annotated[int, typer.Option(help="Runs of each fast path (the median is reported).")] = 15,
             reference_repeats: Annotated[int, typer.Option(help="Runs of the per-rectangle reference.")] = 1,
             model: Annotated[
                 Path | None, typer.Option(help="The cascade's detector pair (default: the one shipped).")
