@@ -32,6 +32,7 @@ import weakref
 from collections.abc import Iterator
 from dataclasses import dataclass, replace
 
+import cv2
 import numba
 import numpy as np
 import torch
@@ -134,8 +135,8 @@ class Windows:
     the windows' rows out of those planes, so that the whole frame goes through a few large matrix
     products."""
 
-    yuv: np.ndarray  # (N, 3) float32: the bordered lattice blocks' colour samples, block after block
-    depth: np.ndarray  # (N,) float32: their depth samples (mm)
+    samples: np.ndarray  # (N, 4) float32: the bordered lattice blocks' samples, block after block: Y, U, V, depth (mm)
+    depth: np.ndarray  # (N,) float32: their depth again, contiguous
     d0: np.float32  # the frame's depth offset
     normal: np.ndarray  # (N, 3) float32: their surface normals, zero where undefined
     gaps: np.ndarray  # (N,) uint8: their masks' gap bits
@@ -149,7 +150,7 @@ class Windows:
     def planes(self, windows: slice, rows: np.ndarray = IN_ORDER) -> tuple[np.ndarray, ...]:
         """The windows' planes and gaps (`_window_planes`); their row i is the window's row rows[i]."""
         o, st = self.origin[windows], self.stride[windows]
-        return _window_planes(self.yuv, self.depth, self.d0, self.normal, self.gaps, o, st, rows)
+        return _window_planes(self.samples, self.depth, self.d0, self.normal, self.gaps, o, st, rows)
 
     def gather(self, windows: slice) -> Gathered:
         """The windows `windows` with their rows in CENTRE_OUT order, as the products need them."""
@@ -200,9 +201,9 @@ def _lattice_maps(a0, b0, width, height, cos_a, sin_a, step, length):
 
 
 @numba.njit(parallel=True, cache=True)
-def _point_normals(yuv, depth, row_start, stride, border, scale, normal, gaps):
+def _point_normals(samples, depth, row_start, stride, border, scale, normal, gaps):
     """features.surface_normals (scale: mm per lattice pixel per mm of depth) at every point of the
-    bordered lattice blocks of samples yuv (N, 3) and depth (N,), zero where undefined, into normal
+    bordered lattice blocks of samples (N, 4: Y, U, V, depth) and depth (N,), zero where undefined, into normal
     (N, 3), and the masks' gaps (those of features_at) as bits into gaps (N,). Per block row: its first
     point, its length (stride), whether it is a block's first or last row (border) and its block's
     scale. A border point (no neighbours for its normal; no window holds it) has every gap. Rows are
@@ -226,7 +227,7 @@ def _point_normals(yuv, depth, row_start, stride, border, scale, normal, gaps):
             n0[i], n1[i], n2[i] = nx / norm, ny / norm, ONE_F32 / norm
         for i in range(n):
             q = q0 + 1 + i
-            inside = np.isfinite(yuv[q, 0]) and np.isfinite(yuv[q, 1]) and np.isfinite(yuv[q, 2])
+            inside = np.isfinite(samples[q, 0]) and np.isfinite(samples[q, 1]) and np.isfinite(samples[q, 2])
             seen = inside and np.isfinite(depth[q])
             gap = (0 if inside else COLOUR_GAP) | (0 if seen else DEPTH_GAP)
             if seen and np.isfinite(n0[i]) and np.isfinite(n1[i]) and np.isfinite(n2[i]):
@@ -237,7 +238,7 @@ def _point_normals(yuv, depth, row_start, stride, border, scale, normal, gaps):
 
 
 @numba.njit(parallel=True, cache=True)
-def _window_planes(yuv, depth, d0, normal, gaps, origin, stride, rows):
+def _window_planes(samples, depth, d0, normal, gaps, origin, stride, rows):
     """The planes of the windows (origin and row stride per window) from the points' samples, normals and
     gaps (`_point_normals`), each zero where its mask has a gap: d - d0 (n, 24, 24), colour (n, 24, 24, 3),
     normals (n, 24, 24, 3); the gap bits (n, 24, 24), the number of points with a gap in each row (n, 24)
@@ -257,7 +258,7 @@ def _window_planes(yuv, depth, d0, normal, gaps, origin, stride, rows):
                 inside = not gap & COLOUR_GAP
                 wd[w, row, col], wgaps[w, row, col] = dz, gap
                 for p in range(3):
-                    wcolour[w, row, col, p] = yuv[q + col, p] if inside else ZERO_F32
+                    wcolour[w, row, col, p] = samples[q + col, p] if inside else ZERO_F32
                     wnormal[w, row, col, p] = normal[q + col, p]
                 sum_d += np.float64(dz)
                 sum_d2 += np.float64(dz * dz)
@@ -365,8 +366,8 @@ def windows(frame: Frame, rows: np.ndarray) -> Windows:
     padded = -(-n_points // cols) * cols
     maps = _lattice_maps(a_min - HALF - 1, b_min - HALF - 1, width + 2, height + 2, cos_a, sin_a, keys[:, 0], padded)
     maps = [m.reshape(-1, cols) for m in maps]
-    yuv = remap(frame.yuv, *maps).reshape(-1, 3)[:n_points]
-    depth = remap(frame.depth_mm, *maps).reshape(-1)[:n_points]
+    samples = remap(cv2.merge([frame.yuv, frame.depth_mm]), *maps).reshape(-1, 4)[:n_points]  # 4 channels: 3x faster
+    depth = np.ascontiguousarray(samples[:, 3])
     scale = (keys[:, 0] / frame.focal_px).astype(np.float32)
     stride = width + 2
     base = np.cumsum(stride * (height + 2)) - stride * (height + 2)
@@ -376,9 +377,9 @@ def windows(frame: Frame, rows: np.ndarray) -> Windows:
     row_in = np.arange(len(block_of)) - np.repeat(np.cumsum(rows_of) - rows_of, rows_of)
     border = (row_in == 0) | (row_in == rows_of[block_of] - 1)
     row_start = base[block_of] + row_in * stride[block_of]
-    _point_normals(yuv, depth, row_start, stride[block_of], border, scale[block_of], normal, gaps)
+    _point_normals(samples, depth, row_start, stride[block_of], border, scale[block_of], normal, gaps)
     origin = base[w_group] + (w_b - b_min[w_group] + 1) * stride[w_group] + (w_a - a_min[w_group] + 1)
-    return Windows(yuv, depth, d0, normal, gaps, origin.astype(np.int64), stride[w_group].astype(np.int64),
+    return Windows(samples, depth, d0, normal, gaps, origin.astype(np.int64), stride[w_group].astype(np.int64),
                    keys[w_group, 0], window_of.ravel(), box[:, 2], box[:, 3])  # fmt: skip
 
 
