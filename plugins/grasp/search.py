@@ -122,7 +122,7 @@ def candidates(obj: ObjectMask, depth_m: np.ndarray, focal_px: float,
         angle = np.deg2rad(angle_deg) % np.pi
         m = _rotation(angle, centre)  # rotating by +angle maps the opening axis onto +x
         rotated = cv2.warpAffine(obj.mask.astype(np.uint8), m, (w, h), flags=cv2.INTER_NEAREST)
-        integral = cv2.integral(rotated).astype(np.int64)  # (h + 1, w + 1)
+        integral = cv2.integral(rotated)  # (h + 1, w + 1) int32: at most h * w
         rx = m[0, 0] * cx + m[0, 1] * cy + m[0, 2]
         ry = m[1, 0] * cx + m[1, 1] * cy + m[1, 2]
         opening, jaw = sizes[:, :1], sizes[:, 1:]  # (sizes, 1) against (1, centres)
