@@ -442,7 +442,7 @@ def first_layer(
         everything = slice(0, len(win.origin))
         pre = _chunk_pre(win.gather(everything), kernels, k, mask_scaling, win.window_of, win.h, _masked_sums)
         return pre + net.b1.detach()
-    out = torch.zeros(len(win.window_of), k)
+    out = torch.empty(len(win.window_of), k)  # every candidate lies in one chunk
     for span, members in win.chunks():
         local = win.window_of[members] - span.start
         out[torch.from_numpy(members)] = _chunk_pre(win.gather(span), kernels, k, mask_scaling, local, win.h[members])
