@@ -104,8 +104,18 @@ def test_fast_path_scores_equal_the_per_rectangle_reference():
 
     few = score_fast(net, scaler, frame, rows[pick[:DIRECT_MAX]])  # a few candidates: the one-product path
     assert len(rows) > DIRECT_MAX and np.abs(few - reference[:DIRECT_MAX]).max() < 1e-4
-    from dlrobo_grasp.fast import patches
     from dlrobo_grasp.features import features_at
+
+    with torch.no_grad():  # Table 2.3's ablation: no mask-based scaling (psi = 1)
+        plain = [features_at(frame, *(float(v) for v in row)) for row in rows[pick[:60]]]
+        plain = np.array(
+            [torch.sigmoid(net(torch.from_numpy(scaler(f.values[None], f.mask[None])))).item() for f in plain]
+        )
+    unscaled = score_fast(net, scaler, frame, rows, mask_scaling=False)[pick[:60]]
+    assert np.abs(unscaled - plain).max() < 1e-4 and np.abs(unscaled - reference[:60]).max() > 1e-3
+    few = score_fast(net, scaler, frame, rows[pick[:60]], mask_scaling=False)
+    assert np.abs(few - plain).max() < 1e-4
+    from dlrobo_grasp.fast import patches
 
     values, masks = patches(frame, rows[pick[:40]])
     from dlrobo_grasp.fast import windows

@@ -66,7 +66,7 @@ IN_ORDER = np.arange(PATCH)
 #: the planes of each first-layer term (built per window by `_window_planes`), one matrix product per term. The
 #: masks (depth seen, colour inside the image, normal defined) are no planes: a full mask's band sums depend on
 #: the band's height only (`Kernels.full`), and the few points of a window where a mask is 0 are subtracted one
-#: by one (`_gap_sums`).
+#: by one (`_band_terms`).
 TERMS = {"depth": ("d - d0",), "colour": ("Y", "U", "V"), "normals": ("nx", "ny", "nz")}
 DEPTH_GAP, COLOUR_GAP, NORMAL_GAP = 1, 2, 4  # the bits of a lattice point's gaps (`_point_normals`)
 ALL_GAPS = DEPTH_GAP | COLOUR_GAP | NORMAL_GAP
@@ -130,10 +130,10 @@ class Gathered:
 @dataclass
 class Windows:
     """Every 24x24 lattice window a frame's candidates use: the lattice blocks of every (angle, lattice
-    step), sampled with a one-point border (for the normals) into one list of points whose planes are
-    computed once (`_point_planes`), and each window an origin and a row stride in it. `gather` copies
-    the windows' rows out of those planes, so that the whole frame goes through a few large matrix
-    products."""
+    step), sampled with a one-point border (for the normals) into one list of points whose normals and
+    mask gaps are computed once (`_point_normals`), and each window an origin and a row stride in it.
+    `gather` copies the windows' planes out of them, so that the whole frame goes through a few large
+    matrix products."""
 
     samples: np.ndarray  # (N, 4) float32: the bordered lattice blocks' samples, block after block: Y, U, V, depth (mm)
     depth: np.ndarray  # (N,) float32: their depth again, contiguous
