@@ -18,6 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import cv2
+import numba
 import numpy as np
 
 from dlrobo.errors import BadInputError
@@ -99,6 +100,33 @@ def _rotation(angle_rad: float, centre: tuple[float, float]) -> np.ndarray:
     return cv2.getRotationMatrix2D(centre, np.rad2deg(angle_rad), 1.0)
 
 
+@numba.njit(cache=True)
+def _admissible(integral, rx, ry, depth, sizes, focal_px, lo, hi):
+    """(size, centre) indices, size-major, of the candidates at one angle whose opening fits the span
+    [lo, hi] m at the centre's depth and whose rectangle (centre rx, ry in the rotated frame, where it is
+    axis-aligned) is at least MIN_OBJECT_FRACTION on the object: counted on the rotated mask's integral
+    image, the box's edges rounded half to even and clipped to the image."""
+    h, w = integral.shape[0] - 1, integral.shape[1] - 1
+    size_of = np.empty(len(sizes) * len(rx), np.int64)
+    centre_of = np.empty_like(size_of)
+    n = 0
+    for s in range(len(sizes)):
+        opening, jaw = sizes[s, 0], sizes[s, 1]
+        for c in range(len(rx)):
+            opening_m = opening * np.float64(depth[c]) / focal_px
+            if not (opening_m >= lo and opening_m <= hi):
+                continue
+            ax0 = min(max(int(np.rint(rx[c] - opening / 2)), 0), w)
+            ax1 = min(max(int(np.rint(rx[c] + opening / 2)), 0), w)
+            ay0 = min(max(int(np.rint(ry[c] - jaw / 2)), 0), h)
+            ay1 = min(max(int(np.rint(ry[c] + jaw / 2)), 0), h)
+            inside = integral[ay1, ax1] - integral[ay0, ax1] - integral[ay1, ax0] + integral[ay0, ax0]
+            if inside >= MIN_OBJECT_FRACTION * opening * jaw:
+                size_of[n], centre_of[n] = s, c
+                n += 1
+    return size_of[:n], centre_of[:n]
+
+
 def candidates(obj: ObjectMask, depth_m: np.ndarray, focal_px: float,
                span: tuple[float, float] = OFFLINE_SPAN) -> np.ndarray:  # fmt: skip
     """(K, 5) float32 rows (cx, cy, angle_rad, opening_px, jaw_px) of every admissible candidate. `span`:
@@ -117,23 +145,16 @@ def candidates(obj: ObjectMask, depth_m: np.ndarray, focal_px: float,
     sizes = np.array([(o, j) for o in SIZES_PX for j in SIZES_PX if o >= j], dtype=np.float64)
     h, w = obj.mask.shape
     centre = (w / 2.0, h / 2.0)
+    mask = obj.mask.astype(np.uint8)
     rows = []
     for angle_deg in ANGLES_DEG:
         angle = np.deg2rad(angle_deg) % np.pi
         m = _rotation(angle, centre)  # rotating by +angle maps the opening axis onto +x
-        rotated = cv2.warpAffine(obj.mask.astype(np.uint8), m, (w, h), flags=cv2.INTER_NEAREST)
+        rotated = cv2.warpAffine(mask, m, (w, h), flags=cv2.INTER_NEAREST)
         integral = cv2.integral(rotated)  # (h + 1, w + 1) int32: at most h * w
         rx = m[0, 0] * cx + m[0, 1] * cy + m[0, 2]
         ry = m[1, 0] * cx + m[1, 1] * cy + m[1, 2]
-        opening, jaw = sizes[:, :1], sizes[:, 1:]  # (sizes, 1) against (1, centres)
-        opening_m = opening * depth[None] / focal_px
-        fits = (opening_m >= lo) & (opening_m <= hi)
-        ax0 = np.clip(np.round(rx[None] - opening / 2).astype(int), 0, w)
-        ax1 = np.clip(np.round(rx[None] + opening / 2).astype(int), 0, w)
-        ay0 = np.clip(np.round(ry[None] - jaw / 2).astype(int), 0, h)
-        ay1 = np.clip(np.round(ry[None] + jaw / 2).astype(int), 0, h)
-        inside = integral[ay1, ax1] - integral[ay0, ax1] - integral[ay1, ax0] + integral[ay0, ax0]
-        size_of, centre_of = np.nonzero(fits & (inside >= MIN_OBJECT_FRACTION * opening * jaw))
+        size_of, centre_of = _admissible(integral, rx, ry, depth, sizes, float(focal_px), lo, hi)
         n = len(size_of)
         if n:
             rows.append(
