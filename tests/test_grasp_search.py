@@ -71,6 +71,34 @@ def test_candidates_respect_the_gripper_and_cover_the_object(span):
         assert poly.intersection(target).area / poly.area >= 0.4  # >= 0.5 on the pixel grid, up to rounding
 
 
+def test_candidates_are_every_admissible_rectangle_in_order():
+    """The search's loop against a plain numpy statement of the rule, rectangle by rectangle."""
+    import cv2
+
+    from dlrobo_grasp.search import MIN_OBJECT_FRACTION, SIZES_PX, STRIDE_PX, _rotation
+
+    rgb, background, depth = scene()
+    obj = object_mask(rgb, background)
+    x0, y0, x1, y1 = obj.box
+    cx, cy = (a.ravel() for a in np.meshgrid(np.arange(x0, x1, STRIDE_PX) + 0.5, np.arange(y0, y1, STRIDE_PX) + 0.5))
+    z = depth[cy.astype(int), cx.astype(int)]
+    h, w = obj.mask.shape
+    expected = []
+    for angle in np.deg2rad(ANGLES_DEG) % np.pi:
+        m = _rotation(angle, (w / 2.0, h / 2.0))
+        integral = cv2.integral(cv2.warpAffine(obj.mask.astype(np.uint8), m, (w, h), flags=cv2.INTER_NEAREST))
+        for o, j in [(o, j) for o in SIZES_PX for j in SIZES_PX if o >= j]:
+            for x, y, d in zip(cx, cy, z, strict=True):
+                rx, ry = m[0, 0] * x + m[0, 1] * y + m[0, 2], m[1, 0] * x + m[1, 1] * y + m[1, 2]
+                a0, a1 = (int(np.clip(np.round(rx + sign * o / 2), 0, w)) for sign in (-1, 1))
+                b0, b1 = (int(np.clip(np.round(ry + sign * j / 2), 0, h)) for sign in (-1, 1))
+                inside = integral[b1, a1] - integral[b0, a1] - integral[b1, a0] + integral[b0, a0]
+                if 0.0 <= o * np.float64(d) / F <= 0.08 and inside >= MIN_OBJECT_FRACTION * o * j:
+                    expected.append((x, y, angle, o, j))
+    assert 0 < len(expected) < len(ANGLES_DEG) * 45 * len(cx) / 2  # some admitted, most not
+    assert np.array_equal(candidates(obj, depth, F), np.array(expected, np.float32))
+
+
 def test_far_object_admits_no_wide_pr2_grasp_in_pixels():
     rgb, background, depth = scene()
     near = candidates(object_mask(rgb, background), depth, F)
