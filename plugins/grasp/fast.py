@@ -57,7 +57,6 @@ if "NUMBA_THREADING_LAYER" not in os.environ:
 
 HALF = PATCH // 2
 AREA = PATCH * PATCH
-OUTPUT_MULTIPLE = 16  # products run at up to twice the rate with a multiple of this many output columns
 #: the patch rows from the centre out: a centred band of h rows (features.bands) is CENTRE_OUT[:h]
 CENTRE_OUT = np.array([(PATCH - h) // 2 if h % 2 else (PATCH - h) // 2 + h - 1 for h in range(1, PATCH + 1)])
 IN_ORDER = np.arange(PATCH)
@@ -76,7 +75,7 @@ ALL_GAPS = DEPTH_GAP | COLOUR_GAP | NORMAL_GAP
 class Kernels:
     """A network's first layer with the input scaler folded in, as the products and the mask sums need it."""
 
-    products: dict[str, torch.Tensor]  # per term (24 rows in CENTRE_OUT order, 24 cols * planes, k padded)
+    products: dict[str, torch.Tensor]  # per term (24 rows in CENTRE_OUT order, 24 cols * planes, k)
     masked: np.ndarray  # (24 rows in CENTRE_OUT order, 24 cols, 4, k): W'_d, K_d, K_c and K_n (summed over channels)
     full: np.ndarray  # (25, 4, k): the sums of `masked` over the first h rows, h = 0 .. 24
 
@@ -105,7 +104,6 @@ def _build_kernels(net: GraspNetwork, scaler) -> Kernels:
     products = {}
     for name, kern in {"depth": ws[:1], "colour": ws[1:4], "normals": ws[4:7]}.items():  # (planes, r, c, k)
         i, r, c, _ = kern.shape
-        kern = torch.cat([kern, torch.zeros(i, r, c, -k % OUTPUT_MULTIPLE)], dim=-1)  # zero columns: faster products
         products[name] = kern.permute(1, 2, 0, 3).reshape(r, c * i, -1).float().contiguous()  # lhs rows: (c, plane)
     masked = torch.stack([ws[0], mk[0], mk[1:4].sum(0), mk[4:7].sum(0)], dim=2).numpy()
     full = np.zeros((PATCH + 1, 4, k))
@@ -417,7 +415,7 @@ def _masked_sums(lhs: torch.Tensor, rhs: torch.Tensor, window_of, h) -> torch.Te
 
 
 def _chunk_pre(
-    gathered: Gathered, kernels: Kernels, k: int, mask_scaling: bool, window_of, h, sums_of=_band_sums
+    gathered: Gathered, kernels: Kernels, mask_scaling: bool, window_of, h, sums_of=_band_sums
 ) -> torch.Tensor:
     """(len(window_of), k) first-layer pre-activations (without the bias) of candidates of gathered windows."""
     window_of = np.asarray(window_of, np.int64)
@@ -427,7 +425,7 @@ def _chunk_pre(
                                  order, offsets, h, mask_scaling)  # fmt: skip
     scales, pre = torch.from_numpy(scales), torch.from_numpy(offset)
     for i, name in enumerate(TERMS):
-        pre.addcmul_(scales[:, i : i + 1], sums_of(gathered.lhs[name], kernels.products[name], window_of, h)[:, :k])
+        pre.addcmul_(scales[:, i : i + 1], sums_of(gathered.lhs[name], kernels.products[name], window_of, h))
     return pre
 
 
@@ -440,12 +438,12 @@ def first_layer(
     win = cached if cached is not None else windows(frame, rows)
     if len(win.window_of) <= DIRECT_MAX:
         everything = slice(0, len(win.origin))
-        pre = _chunk_pre(win.gather(everything), kernels, k, mask_scaling, win.window_of, win.h, _masked_sums)
+        pre = _chunk_pre(win.gather(everything), kernels, mask_scaling, win.window_of, win.h, _masked_sums)
         return pre + net.b1.detach()
     out = torch.empty(len(win.window_of), k)  # every candidate lies in one chunk
     for span, members in win.chunks():
         local = win.window_of[members] - span.start
-        out[torch.from_numpy(members)] = _chunk_pre(win.gather(span), kernels, k, mask_scaling, local, win.h[members])
+        out[torch.from_numpy(members)] = _chunk_pre(win.gather(span), kernels, mask_scaling, local, win.h[members])
     return out + net.b1.detach()
 
 
