@@ -68,7 +68,6 @@ IN_ORDER = np.arange(PATCH)
 #: by one (`_band_terms`).
 TERMS = {"depth": ("d - d0",), "colour": ("Y", "U", "V"), "normals": ("nx", "ny", "nz")}
 DEPTH_GAP, COLOUR_GAP, NORMAL_GAP = 1, 2, 4  # the bits of a lattice point's gaps (`_point_normals`)
-ALL_GAPS = DEPTH_GAP | COLOUR_GAP | NORMAL_GAP
 
 
 @dataclass(frozen=True)
@@ -198,33 +197,42 @@ def _lattice_maps(a0, b0, width, height, cos_a, sin_a, step, length):
     return map_x, map_y
 
 
+@numba.njit(cache=True)
+def _used_columns(first_row, group, a, b, n_rows):
+    """Per block row (the blocks' rows one after another, block g's from first_row[g]), the range of
+    columns [first, end) that windows hold (window w: block group[w], top-left inner point at column
+    a[w], row b[w] of its block); empty where none does (the border rows)."""
+    first, end = np.full(n_rows, np.iinfo(np.int64).max), np.zeros(n_rows, np.int64)
+    for w in range(len(group)):
+        for r in range(PATCH):
+            i = first_row[group[w]] + b[w] + r
+            first[i], end[i] = min(first[i], a[w]), max(end[i], a[w] + PATCH)
+    return first, end
+
+
 @numba.njit(parallel=True, cache=True)
-def _point_normals(samples, depth, row_start, stride, border, scale, normal, gaps):
-    """features.surface_normals (scale: mm per lattice pixel per mm of depth) at every point of the
-    bordered lattice blocks of samples (N, 4: Y, U, V, depth) and depth (N,), zero where undefined, into normal
-    (N, 3), and the masks' gaps (those of features_at) as bits into gaps (N,). Per block row: its first
-    point, its length (stride), whether it is a block's first or last row (border) and its block's
-    scale. A border point (no neighbours for its normal; no window holds it) has every gap. Rows are
-    filled in parallel."""
+def _point_normals(samples, depth, row_start, stride, first, end, scale, normal, gaps):
+    """features.surface_normals (scale: mm per lattice pixel per mm of depth) at the points of the
+    bordered lattice blocks of samples (N, 4: Y, U, V, depth) and depth (N,) that windows hold, zero
+    where undefined, into normal (N, 3), and the masks' gaps (those of features_at) as bits into gaps
+    (N,). Per block row: its first point, its length (stride), the columns [first, end) windows hold
+    (`_used_columns`; the other points are left as they are: nothing reads them) and its block's scale.
+    Rows are filled in parallel."""
     for row in numba.prange(len(row_start)):
-        st, q0 = stride[row], row_start[row]
-        for q in (q0, q0 + st - 1):
-            normal[q, 0], normal[q, 1], normal[q, 2], gaps[q] = ZERO_F32, ZERO_F32, ZERO_F32, ALL_GAPS
-        if border[row]:
-            for q in range(q0 + 1, q0 + st - 1):
-                normal[q, 0], normal[q, 1], normal[q, 2], gaps[q] = ZERO_F32, ZERO_F32, ZERO_F32, ALL_GAPS
+        if first[row] >= end[row]:
             continue
-        n, mm_per = st - 2, scale[row]
+        st, q0, mm_per = stride[row], row_start[row] + first[row], scale[row]
+        n = end[row] - first[row]
         n0, n1, n2 = np.empty(n, np.float32), np.empty(n, np.float32), np.empty(n, np.float32)
         for i in range(n):  # contiguous and branch-free, so the compiler vectorises it
-            q = q0 + 1 + i
+            q = q0 + i
             mm = mm_per * depth[q]
             nx = -((depth[q + 1] - depth[q - 1]) * HALF_F32) / mm
             ny = -((depth[q + st] - depth[q - st]) * HALF_F32) / mm
             norm = np.sqrt(nx * nx + ny * ny + ONE_F32)
             n0[i], n1[i], n2[i] = nx / norm, ny / norm, ONE_F32 / norm
         for i in range(n):
-            q = q0 + 1 + i
+            q = q0 + i
             inside = np.isfinite(samples[q, 0]) and np.isfinite(samples[q, 1]) and np.isfinite(samples[q, 2])
             seen = inside and np.isfinite(depth[q])
             gap = (0 if inside else COLOUR_GAP) | (0 if seen else DEPTH_GAP)
@@ -372,11 +380,12 @@ def windows(frame: Frame, rows: np.ndarray) -> Windows:
     normal, gaps = np.empty((n_points, 3), np.float32), np.empty(n_points, np.uint8)
     rows_of = height + 2  # each block's rows, border included
     block_of = np.repeat(np.arange(n_groups), rows_of)
-    row_in = np.arange(len(block_of)) - np.repeat(np.cumsum(rows_of) - rows_of, rows_of)
-    border = (row_in == 0) | (row_in == rows_of[block_of] - 1)
-    row_start = base[block_of] + row_in * stride[block_of]
-    _point_normals(samples, depth, row_start, stride[block_of], border, scale[block_of], normal, gaps)
-    origin = base[w_group] + (w_b - b_min[w_group] + 1) * stride[w_group] + (w_a - a_min[w_group] + 1)
+    first_row = np.cumsum(rows_of) - rows_of
+    row_start = base[block_of] + (np.arange(len(block_of)) - first_row[block_of]) * stride[block_of]
+    a_in, b_in = w_a - a_min[w_group] + 1, w_b - b_min[w_group] + 1  # each window's top-left inner point
+    first, end = _used_columns(first_row, w_group, a_in, b_in, len(block_of))
+    _point_normals(samples, depth, row_start, stride[block_of], first, end, scale[block_of], normal, gaps)
+    origin = base[w_group] + b_in * stride[w_group] + a_in
     return Windows(samples, depth, d0, normal, gaps, origin.astype(np.int64), stride[w_group].astype(np.int64),
                    keys[w_group, 0], window_of.ravel(), box[:, 2], box[:, 3])  # fmt: skip
 
